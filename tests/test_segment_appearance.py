@@ -1,0 +1,97 @@
+"""Appearance model: hue-safe encoding, BIC rule, mode classes, costs, save/load."""
+
+import colorsys
+
+import numpy as np
+import pytest
+
+from toolkit.errors import UnderclothError
+from toolkit.segment.appearance import (FURTHER, LOWER, SKIN, UPPER, Appearance, choose_k, classify_modes,
+                                        fit_mixture, hsv_features, load_appearance)
+
+
+def test_hsv_features_match_colorsys_and_wrap_hue():
+    rng = np.random.default_rng(0)
+    rgb = rng.random((200, 3))
+    rgb[:5] = [[0.5, 0.5, 0.5], [0, 0, 0], [1, 1, 1], [1, 0, 0], [0, 0, 1]]
+    f = hsv_features(rgb)
+    ref = np.array([colorsys.rgb_to_hsv(*c) for c in rgb])
+    expect = np.stack([ref[:, 1] * np.cos(2 * np.pi * ref[:, 0]), ref[:, 1] * np.sin(2 * np.pi * ref[:, 0]),
+                       ref[:, 2]], 1)
+    np.testing.assert_allclose(f, expect, atol=1e-12)
+    reds = hsv_features(np.array([[1.0, 0.0, 0.02], [1.0, 0.02, 0.0]]))
+    assert np.linalg.norm(reds[0] - reds[1]) < 0.05
+    greys = hsv_features(np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 0.5001]]))
+    assert np.linalg.norm(greys[0] - greys[1]) < 1e-3
+
+
+def test_choose_k_takes_the_elbow_not_the_raw_minimum():
+    bic = np.array([1000.0, 400.0, 100.0, 95.0, 93.0, 92.0, 91.0])
+    assert choose_k(bic, 0.02) == 3
+    assert choose_k(bic, 0.0) == 7
+    assert choose_k(np.array([5.0, 6.0, 7.0]), 0.02) == 1
+
+
+def _colour_clusters(rng, n_per, centres, spread=0.03):
+    rgb = np.concatenate([np.clip(c + rng.normal(0, spread, (n_per, 3)), 0, 1) for c in centres])
+    return rgb, np.repeat(np.arange(len(centres)), n_per)
+
+
+def test_fit_mixture_finds_well_separated_colours():
+    rng = np.random.default_rng(1)
+    centres = np.array([[0.85, 0.62, 0.5], [0.15, 0.3, 0.75], [0.25, 0.25, 0.27], [0.9, 0.9, 0.2]])
+    rgb, truth = _colour_clusters(rng, 1500, centres)
+    gm, bic = fit_mixture(hsv_features(rgb), 6, 0.02, 0)
+    assert gm.n_components == 4
+    assert bic.shape == (6,)
+    pred = gm.predict(hsv_features(rgb))
+    purity = sum(np.bincount(truth[pred == m]).max() for m in np.unique(pred)) / truth.size
+    assert purity > 0.99
+
+
+def test_classify_modes_by_body_groups():
+    rng = np.random.default_rng(2)
+    n = 6000
+    names = ("head", "hands", "feet", "torso", "upper_arms", "forearms", "thighs", "calves")
+    where = rng.choice(len(names), n, p=[0.1, 0.05, 0.05, 0.3, 0.1, 0.1, 0.2, 0.1])
+    groups = {k: where == i for i, k in enumerate(names)}
+    mode = np.select([groups["head"] | groups["hands"] | groups["forearms"],
+                      groups["torso"] | groups["upper_arms"], groups["thighs"] | groups["calves"]],
+                     [0, 1, 2], 3)
+    resp = np.eye(4)[mode] * 0.98 + 0.005
+    mode_class, shares, got_names = classify_modes(resp, groups, skin_lift=1.0, garment_share=0.2)
+    assert list(mode_class) == [SKIN, UPPER, LOWER, FURTHER]
+    assert got_names == names
+    np.testing.assert_allclose(shares.sum(1), 1.0)
+    with pytest.raises(UnderclothError):
+        classify_modes(resp, {**groups, "head": np.zeros(n, bool), "hands": np.zeros(n, bool)}, 1.0, 0.2)
+
+
+def _toy_appearance():
+    means = hsv_features(np.array([[0.85, 0.62, 0.5], [0.15, 0.3, 0.75], [0.1, 0.2, 0.6], [0.25, 0.25, 0.27]]))
+    covs = np.repeat(np.eye(3)[None] * 0.002, 4, 0)
+    return Appearance(np.array([0.3, 0.2, 0.2, 0.3]), means, covs, np.array([SKIN, UPPER, UPPER, LOWER]),
+                      bic=np.array([3.0, 2.0, 1.0]), mode_shares=np.full((4, 2), 0.5),
+                      group_names=("head", "torso"), point_cost_cap=8.0)
+
+
+def test_class_costs_are_capped_posteriors():
+    app = _toy_appearance()
+    rgb = np.array([[0.85, 0.62, 0.5], [0.13, 0.25, 0.7], [0.25, 0.25, 0.27], [0.0, 1.0, 0.0]])
+    costs = app.class_costs(rgb)
+    assert costs.shape == (4, 3)
+    assert np.all(costs >= 0) and np.all(costs <= 8.0)
+    assert list(app.predict_class(rgb[:3])) == [SKIN, UPPER, LOWER]
+    assert np.allclose(np.exp(-costs[:3]).sum(1), 1.0, atol=1e-3)
+
+
+def test_save_load_roundtrip(tmp_path):
+    app = _toy_appearance()
+    app.save(tmp_path / "appearance.npz")
+    back = load_appearance(tmp_path / "appearance.npz")
+    for name in ("weights", "means", "covariances", "mode_class", "bic", "mode_shares"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(app, name))
+    assert back.group_names == app.group_names and back.point_cost_cap == app.point_cost_cap
+    assert (tmp_path / "appearance.json").is_file()
+    with pytest.raises(UnderclothError):
+        load_appearance(tmp_path / "missing.npz")
