@@ -1,0 +1,188 @@
+"""Closest points, neighbours, normals and geodesic fields: the one module that talks to
+Open3D's raycasting scene and KD-trees and to potpourri3d.
+
+Everything is float64 in and out; Open3D gets float32 coordinates relative to
+the mesh's centre (so millimetre-sized coordinates keep their precision), and
+results are recomputed in float64 from barycentric coordinates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class Closest:
+    """Closest points on a mesh for P queries.
+
+    points (P, 3) closest surface points; face (P,) int triangle ids; bary
+    (P, 3) barycentric weights of the triangle's corners (points = sum_k
+    bary[:, k] V[F[face, k]]); normal (P, 3) unit face normals; dist (P,)
+    Euclidean distances from the queries.
+    """
+
+    points: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    normal: np.ndarray
+    dist: np.ndarray
+
+
+def face_normals(V: np.ndarray, F: np.ndarray, unit: bool = True) -> np.ndarray:
+    """Normals (F, 3) of triangles F (F, 3) over vertices V (N, 3); unit, or area-scaled x2 when `unit` is False."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    if not unit:
+        return n
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (N, 3) of a triangle mesh; zero rows for vertices in no face."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    fn = face_normals(V, F, unit=False)
+    n = np.zeros_like(V)
+    for k in range(3):
+        for c in range(3):
+            n[:, c] += np.bincount(F[:, k], weights=fn[:, c], minlength=len(V))
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def mesh_edges(F: np.ndarray) -> np.ndarray:
+    """Unique undirected edges (E, 2) of triangles F (F, 3), each row sorted (i < j), rows sorted."""
+    F = np.asarray(F, dtype=np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    e = e[e[:, 0] != e[:, 1]]
+    if len(e) == 0:
+        return np.zeros((0, 2), np.int64)
+    n = int(e.max()) + 1
+    key = np.unique(e[:, 0] * n + e[:, 1])
+    return np.column_stack([key // n, key % n])
+
+
+def outside_mask(q: np.ndarray, closest: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(P,) bool: True where query q (P, 3) lies on the side its closest point's normal (P, 3) points to."""
+    return np.einsum("ij,ij->i", np.asarray(q) - np.asarray(closest), np.asarray(normals)) > 0
+
+
+class MeshQuery:
+    """Closest-point queries against a fixed triangle mesh V (N, 3), F (F, 3); build once, query often."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        import open3d as o3d
+
+        self.V = np.asarray(V, dtype=np.float64)
+        self.F = np.asarray(F, dtype=np.int64)
+        if self.F.ndim != 2 or self.F.shape[1] != 3 or len(self.F) == 0:
+            raise ValueError(f"MeshQuery needs a non-empty (F, 3) face array, got {self.F.shape}")
+        self.centre = self.V.mean(axis=0)
+        self.face_normals = face_normals(self.V, self.F)
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor((self.V - self.centre).astype(np.float32)),
+                                  o3d.core.Tensor(self.F.astype(np.uint32)))
+        self._o3d = o3d
+
+    def closest(self, points: np.ndarray) -> Closest:
+        """Closest surface points of queries (P, 3)."""
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        ans = self._scene.compute_closest_points(
+            self._o3d.core.Tensor((q - self.centre).astype(np.float32)))
+        face = ans["primitive_ids"].numpy().astype(np.int64)
+        uv = ans["primitive_uvs"].numpy().astype(np.float64)
+        bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
+        corners = self.V[self.F[face]]
+        p = np.einsum("pk,pkc->pc", bary, corners)
+        return Closest(points=p, face=face, bary=bary, normal=self.face_normals[face],
+                       dist=np.linalg.norm(q - p, axis=1))
+
+    def interpolate(self, values: np.ndarray, closest: Closest) -> np.ndarray:
+        """Interpolate per-vertex values (N,) or (N, k) at closest points; returns (P,) or (P, k)."""
+        values = np.asarray(values)
+        corner = values[self.F[closest.face]]
+        if values.ndim == 1:
+            return np.einsum("pk,pk->p", closest.bary, corner)
+        return np.einsum("pk,pkc->pc", closest.bary, corner)
+
+
+class PointIndex:
+    """Nearest-neighbour queries against a fixed point set (P, 3) (scipy cKDTree, all cores)."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(self.points) == 0:
+            raise ValueError("PointIndex needs at least one point")
+        self._tree = cKDTree(self.points)
+
+    def nearest(self, q: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and indices of the k nearest points: (Q,) each for k = 1, else (Q, k)."""
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        k_eff = min(k, len(self.points))
+        dist, idx = self._tree.query(q, k=k_eff, workers=-1)
+        if k > 1 and k_eff == 1:
+            dist, idx = dist[:, None], idx[:, None]
+        return dist, idx.astype(np.int64)
+
+    def within(self, q: np.ndarray, radius: float) -> list[np.ndarray]:
+        """Indices of the points within `radius` of each query (Q lists of int arrays)."""
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        return [np.asarray(i, dtype=np.int64)
+                for i in self._tree.query_ball_point(q, radius, workers=-1)]
+
+
+def mesh_components(F: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
+    """Connected components of a triangle mesh: (count, (N,) label per vertex; lone vertices get their own)."""
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    rows, cols = F[:, [0, 1]].ravel(), F[:, [1, 2]].ravel()
+    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, n_vertices))
+    return connected_components(graph, directed=False)
+
+
+class GeodesicField:
+    """Geodesic distances on a triangle mesh V (N, 3), F (F, 3) by the heat method; build once, query often.
+
+    Vertices in no (non-degenerate) face, and vertices on components without a
+    source, get distance inf.
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, t_coef: float = 1.0):
+        import potpourri3d as pp3d
+
+        V = np.asarray(V, dtype=np.float64)
+        F = np.asarray(F, dtype=np.int64)
+        self.n_vertices = len(V)
+        area2 = np.linalg.norm(face_normals(V, F, unit=False), axis=1) if len(F) else np.zeros(0)
+        F = F[area2 > 1e-12 * max(np.ptp(V, axis=0).max(), 1e-12) ** 2]
+        used = np.zeros(len(V), dtype=bool)
+        used[F.ravel()] = True
+        self.used = used
+        self.compact_index = np.full(len(V), -1, dtype=np.int64)
+        self.compact_index[used] = np.arange(used.sum())
+        self.F = self.compact_index[F]
+        _, self.component = mesh_components(self.F, int(used.sum()))
+        self._solver = pp3d.MeshHeatMethodDistanceSolver(V[used], self.F, t_coef=t_coef) if len(F) else None
+
+    def distance(self, source_mask: np.ndarray) -> np.ndarray:
+        """(N,) geodesic distance from the vertices where source_mask (N,) bool is True."""
+        source_mask = np.asarray(source_mask, dtype=bool)
+        if source_mask.shape != (self.n_vertices,):
+            raise ValueError(f"source_mask must have shape ({self.n_vertices},), got {source_mask.shape}")
+        out = np.full(self.n_vertices, np.inf)
+        src = self.compact_index[source_mask & self.used]
+        if len(src) == 0 or self._solver is None:
+            return out
+        d = np.asarray(self._solver.compute_distance_multisource(src), dtype=np.float64)
+        reached = np.isin(self.component, np.unique(self.component[src]))
+        d[~reached] = np.inf
+        d[src] = 0.0
+        out[self.used] = d
+        return out

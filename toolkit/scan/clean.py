@@ -1,0 +1,109 @@
+"""Scan cleaning (bad points, duplicates, degenerate faces, debris) and uniform downsampling."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from toolkit.errors import UnderclothError
+from toolkit.geometry import PointIndex, face_normals, mesh_components
+from toolkit.scan.io import Scan
+
+log = logging.getLogger(__name__)
+
+
+def _point_components(points: np.ndarray, k: int = 8, spacing_factor: float = 5.0) -> np.ndarray:
+    """(P,) component label of a point cloud: points joined to neighbours closer than
+    `spacing_factor` times the median nearest-neighbour spacing."""
+    k = min(k, len(points))
+    dist, nb = PointIndex(points).nearest(points, k=k)
+    if k < 2:
+        return np.zeros(len(points), dtype=np.int64)
+    radius = spacing_factor * np.median(dist[:, 1])
+    rows = np.repeat(np.arange(len(points)), k)
+    ok = dist.ravel() <= radius
+    graph = sp.coo_matrix((np.ones(ok.sum()), (rows[ok], nb.ravel()[ok])), shape=(len(points),) * 2)
+    return connected_components(graph, directed=False)[1]
+
+
+def clean_scan(scan: Scan, min_component_fraction: float = 0.002,
+               duplicate_tolerance_m: float = 1e-6) -> tuple[Scan, dict[str, int]]:
+    """Remove non-finite points, duplicate vertices (merged within `duplicate_tolerance_m`),
+    degenerate, repeated and unreferenced faces/vertices and floating components holding
+    fewer than `min_component_fraction` of the points (scanner debris, far outliers).
+
+    Returns the cleaned scan (source_index follows the kept points) and counts
+    per kind of removal, which are also logged.
+    """
+    counts = {}
+    finite = np.isfinite(scan.points).all(axis=1)
+    counts["nonfinite_points"] = int((~finite).sum())
+    s = scan.subset(finite) if counts["nonfinite_points"] else scan
+
+    key = np.round(s.points / duplicate_tolerance_m).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    counts["duplicate_vertices"] = len(s.points) - len(first)
+    if counts["duplicate_vertices"]:
+        faces = None if s.faces is None else first[inverse[s.faces]]
+        s = s.subset(np.sort(first), faces=faces)
+
+    if s.faces is not None:
+        f = s.faces
+        area2 = np.linalg.norm(face_normals(s.points, f, unit=False), axis=1)
+        repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+        degenerate = repeated | (area2 <= (1e-3 * duplicate_tolerance_m) ** 2)
+        counts["degenerate_faces"] = int(degenerate.sum())
+        f = f[~degenerate]
+        _, keep_f = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+        counts["duplicate_faces"] = len(f) - len(keep_f)
+        f = f[np.sort(keep_f)]
+        used = np.zeros(len(s.points), dtype=bool)
+        used[f.ravel()] = True
+        counts["unreferenced_vertices"] = int((~used).sum())
+        s = s.subset(used, faces=f)
+        n_comp, comp = mesh_components(s.faces, len(s.points))
+    else:
+        counts.update(degenerate_faces=0, duplicate_faces=0, unreferenced_vertices=0)
+        comp = _point_components(s.points) if len(s.points) else np.zeros(0, np.int64)
+    sizes = np.bincount(comp) if len(comp) else np.zeros(0, np.int64)
+    small = sizes < min_component_fraction * len(s.points)
+    counts["debris_components"] = int(small.sum())
+    counts["debris_points"] = int(sizes[small].sum())
+    if counts["debris_points"]:
+        s = s.subset(~small[comp])
+    if len(s.points) == 0 or (s.faces is not None and len(s.faces) == 0):
+        raise UnderclothError(f"{scan.path or 'scan'}: nothing is left after cleaning ({counts}); "
+                              "the file holds no usable surface")
+    removed = {k: v for k, v in counts.items() if v}
+    log.info("%s: cleaned, %d of %d points kept%s", scan.path or "scan", len(s.points), len(scan.points),
+             (": removed " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in removed.items())) if removed else "")
+    return s, counts
+
+
+def downsample(scan: Scan, n: int | None = None, voxel: float | None = None, seed: int = 0) -> Scan:
+    """A uniform subset of the scan's points as a point cloud (faces dropped).
+
+    n: that many points drawn uniformly at random (fixed seed); voxel (metres):
+    the point nearest each occupied voxel's centre (spatially uniform density).
+    """
+    if (n is None) == (voxel is None):
+        raise ValueError("downsample needs exactly one of n or voxel")
+    if n is not None:
+        if n >= scan.n_points:
+            return replace(scan.subset(np.arange(scan.n_points)), faces=None)
+        idx = np.sort(np.random.default_rng(seed).choice(scan.n_points, size=n, replace=False))
+    else:
+        cell = np.floor(scan.points / voxel)
+        off = np.linalg.norm(scan.points - (cell + 0.5) * voxel, axis=1)
+        _, inverse = np.unique(cell.astype(np.int64), axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        order = np.lexsort((off, inverse))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = inverse[order][1:] != inverse[order][:-1]
+        idx = np.sort(order[first])
+    return replace(scan.subset(idx), faces=None)

@@ -1,0 +1,112 @@
+"""Scan normals: from faces or estimated from neighbours, oriented outward (away from the body)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from toolkit.geometry import PointIndex, face_normals, mesh_components, vertex_normals
+
+
+def _unit(n: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def orient_mesh_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Flip vertex normals (N, 3) per connected component so that each component encloses positive volume.
+
+    The flux sum over faces of area * dot(face normal, face centre - component
+    centre), with face normals taken as the mean of the given vertex normals,
+    is 3x the enclosed volume for outward normals; holes barely change its sign.
+    """
+    n_comp, comp = mesh_components(F, len(V))
+    fn_area = np.linalg.norm(face_normals(V, F, unit=False), axis=1)
+    fn = _unit(normals[F].sum(axis=1)) * fn_area[:, None]
+    centre_f = V[F].mean(axis=1)
+    fcomp = comp[F[:, 0]]
+    finite = np.isfinite(V).all(axis=1)
+    counts = np.bincount(comp[finite], minlength=n_comp).astype(np.float64)
+    centre = np.stack([np.bincount(comp[finite], weights=V[finite, c], minlength=n_comp) for c in range(3)], 1)
+    centre /= np.maximum(counts, 1)[:, None]
+    flux = np.bincount(fcomp, weights=np.nan_to_num(np.einsum("ij,ij->i", fn, centre_f - centre[fcomp])),
+                       minlength=n_comp)
+    sign = np.where(flux < 0, -1.0, 1.0)
+    return normals * sign[comp][:, None]
+
+
+def orient_point_normals(points: np.ndarray, normals: np.ndarray, n_coarse: int = 4000,
+                         iterations: int = 30, seed: int = 0) -> np.ndarray:
+    """Orient unoriented point normals (P, 3) of a body scan outward; returns (P, 3).
+
+    On a fixed random subsample: a first guess from the offset of each point to
+    the centroid of its wide neighbourhood (outward on limbs and torso), spread
+    by diffusion over the neighbour graph with weights dot(n_i, n_j), so weakly
+    curved and concave places follow their neighbours; each point then takes
+    the side of its nearest subsample point.
+    """
+    P = len(points)
+    rng = np.random.default_rng(seed)
+    sub = np.sort(rng.choice(P, size=min(n_coarse, P), replace=False))
+    cp, cn = points[sub], normals[sub]
+    index = PointIndex(cp)
+    _, wide = index.nearest(cp, k=min(48, len(sub)))
+    score = np.einsum("ij,ij->i", cn, cp - cp[wide].mean(axis=1))
+    _, nb = index.nearest(cp, k=min(12, len(sub)))
+    rows = np.repeat(np.arange(len(sub)), nb.shape[1])
+    w = np.einsum("ij,ij->i", cn[rows], cn[nb.ravel()])
+    W = sp.csr_matrix((w / nb.shape[1], (rows, nb.ravel())), shape=(len(sub), len(sub)))
+    f = score / (np.abs(score).max() + 1e-300)
+    for _ in range(iterations):
+        f = 0.5 * f + 0.5 * (W @ f)
+    cn = cn * np.where(f < 0, -1.0, 1.0)[:, None]
+    _, near = index.nearest(points, k=1)
+    side = np.where(np.einsum("ij,ij->i", normals, cn[near]) < 0, -1.0, 1.0)
+    out = normals * side[:, None]
+    if np.einsum("ij,ij->", out, points - points.mean(axis=0)) < 0:
+        out = -out
+    return out
+
+
+def estimate_point_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """Unit normals (P, 3) of a point cloud from the smallest principal axis of each k-neighbourhood, oriented outward."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 3:
+        return np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    _, nb = PointIndex(points).nearest(points, k=min(k, len(points)))
+    local = points[nb] - points[nb].mean(axis=1, keepdims=True)
+    cov = np.einsum("pki,pkj->pij", local, local)
+    _, vec = np.linalg.eigh(cov)
+    return orient_point_normals(points, _unit(vec[:, :, 0]))
+
+
+def scan_normals(points: np.ndarray, faces: np.ndarray | None, file_normals: np.ndarray | None) -> np.ndarray:
+    """Outward unit normals (P, 3) of a scan: the file's when present, else from faces, else estimated.
+
+    Non-finite points get zero normals; mesh vertices in no face take the
+    normal of their nearest vertex that has one.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    finite = np.isfinite(points).all(axis=1)
+    out = np.zeros_like(points)
+    if not finite.any():
+        return out
+    if file_normals is not None:
+        n = _unit(np.nan_to_num(np.asarray(file_normals, dtype=np.float64)))
+        if faces is not None and len(faces):
+            return orient_mesh_normals(points, faces, n)
+        if np.einsum("ij,ij->", n[finite], points[finite] - points[finite].mean(axis=0)) < 0:
+            n = -n
+        return n
+    if faces is not None and len(faces):
+        good = finite[faces].all(axis=1)
+        n = vertex_normals(np.where(finite[:, None], points, 0.0), faces[good])
+        n = orient_mesh_normals(np.where(finite[:, None], points, 0.0), faces[good], n)
+        has = np.linalg.norm(n, axis=1) > 0
+        missing = finite & ~has
+        if missing.any() and has.any():
+            _, near = PointIndex(points[has]).nearest(points[missing])
+            n[missing] = n[has][near]
+        return n
+    out[finite] = estimate_point_normals(points[finite])
+    return out
