@@ -1,0 +1,239 @@
+"""The BUFF protocol: per-frame and per-sequence surface errors of every method against the ground-truth bodies, and Table 1.
+
+A frame's number is the mean over ground-truth vertices of the distance to the
+estimated surface in the same pose (mm); a sequence's is the mean over its
+frames. The table follows the supplementary's Table 1: one block per motion,
+columns per subject grouped by cloth style, then an average; rows per method.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from eval.layout import MethodSource, frame_files, gt_sequence_dir, result_sequences, split_sequence
+from eval.metrics import sequence_mean, surface_error, unposed_surface_error
+from toolkit.errors import UnderclothError
+from toolkit.scan import read_mesh
+
+log = logging.getLogger(__name__)
+
+UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
+DIRECTIONS = ("forward", "reverse", "symmetric")
+
+
+def read_body(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (N, 3) in metres and faces (M, 3) of a body PLY in units of `scale` metres (a mesh; no faces is an error)."""
+    V, F = read_mesh(path)
+    return np.asarray(V, dtype=np.float64) * scale, np.asarray(F, dtype=np.int64)
+
+
+def read_transforms(ply_path: Path) -> np.ndarray | None:
+    """Per-vertex skinning transforms (N, 3, 4), metres, from the `vertex_transforms` of the npz beside a body PLY, or None."""
+    npz = ply_path.with_suffix(".npz")
+    if not npz.is_file():
+        return None
+    with np.load(npz) as data:
+        return np.asarray(data["vertex_transforms"], dtype=np.float64) if "vertex_transforms" in data else None
+
+
+@dataclass
+class SequenceErrors:
+    """One method on one sequence: per ground-truth frame, the posed (and, when transforms exist, unposed) summaries in mm.
+
+    frames (K,) ground-truth frame numbers; posed[k] / unposed[k] are
+    `SurfaceError.summary()` dicts or None where the method has no body (or no transforms).
+    """
+
+    subject: str
+    seq: str
+    method: str
+    frames: list[int]
+    posed: list[dict | None] = field(default_factory=list)
+    unposed: list[dict | None] = field(default_factory=list)
+
+    @property
+    def garment(self) -> str:
+        return split_sequence(self.seq)[0]
+
+    @property
+    def action(self) -> str:
+        return split_sequence(self.seq)[1]
+
+    @property
+    def missing(self) -> list[int]:
+        """Ground-truth frames the method has no body for."""
+        return [f for f, s in zip(self.frames, self.posed) if s is None]
+
+    def frame_values(self, direction: str = "forward", stat: str = "mean", unposed: bool = False) -> np.ndarray:
+        """Per-frame statistic (K,) in mm, NaN where missing."""
+        rows = self.unposed if unposed else self.posed
+        return np.array([np.nan if s is None else s[direction][stat] for s in rows], dtype=np.float64)
+
+    def mean(self, direction: str = "forward", unposed: bool = False) -> float:
+        """The sequence's number: the mean over frames of the per-frame means (mm)."""
+        return sequence_mean(self.frame_values(direction, "mean", unposed))
+
+    def as_dict(self) -> dict:
+        """JSON-ready record with per-frame values and the sequence summary."""
+        summary = {d: {s: sequence_mean(self.frame_values(d, s)) for s in ("mean", "median", "rms", "p95")}
+                   for d in DIRECTIONS}
+        if any(u is not None for u in self.unposed):
+            summary["unposed"] = {d: self.mean(d, unposed=True) for d in DIRECTIONS}
+        return {"subject": self.subject, "sequence": self.seq, "garment": self.garment, "action": self.action,
+                "method": self.method, "frames": self.frames, "missing_frames": self.missing,
+                "per_frame": self.posed, "per_frame_unposed": self.unposed, "summary": summary}
+
+
+def evaluate_frame(gt_path: Path, est_path: Path, scale: float) -> tuple[dict, dict | None]:
+    """Posed summary and, when both sides have transforms (or the estimate has), the unposed one, for one frame."""
+    gt_V, gt_F = read_body(gt_path, scale)
+    est_V, est_F = read_body(est_path, scale)
+    posed = surface_error(gt_V, gt_F, est_V, est_F).summary()
+    est_T = read_transforms(est_path)
+    if est_T is None:
+        return posed, None
+    if est_T.shape != (len(est_V), 3, 4):
+        raise UnderclothError(f"{est_path.with_suffix('.npz')}: vertex_transforms must be ({len(est_V)}, 3, 4), "
+                              f"got {est_T.shape}; rewrite it with the body")
+    gt_T = read_transforms(gt_path)
+    if gt_T is not None and gt_T.shape != (len(gt_V), 3, 4):
+        gt_T = None
+    return posed, unposed_surface_error(gt_V, gt_F, est_V, est_F, est_T, gt_T).summary()
+
+
+@dataclass
+class BuffResults:
+    """Every method's SequenceErrors, and the result sequences that have no ground truth."""
+
+    sequences: list[SequenceErrors]
+    methods: list[str]
+    no_ground_truth: list[tuple[str, str]]
+
+    def as_dict(self) -> dict:
+        return {"methods": self.methods, "sequences": [s.as_dict() for s in self.sequences],
+                "no_ground_truth": [list(p) for p in self.no_ground_truth]}
+
+
+def evaluate_buff(gt_root: str | Path, methods: list[MethodSource], units: str, progress: bool = True) -> BuffResults:
+    """Per-frame errors of every method on every sequence that has per-frame ground-truth bodies.
+
+    units: the dataset's units ('mm' or 'm'), used for results and ground truth alike.
+    """
+    if units not in UNIT_SCALE:
+        raise UnderclothError(f"{gt_root}/dataset.json: units must be 'mm' or 'm', got {units!r}")
+    scale = UNIT_SCALE[units]
+    gt_root = Path(gt_root)
+    jobs, no_gt = [], []
+    for subject, seq in result_sequences(methods):
+        gt_frames = frame_files(gt_sequence_dir(gt_root, subject, seq), seq)
+        if not gt_frames:
+            no_gt.append((subject, seq))
+            continue
+        for m in methods:
+            if frame_files(m.folder_path(subject, seq), seq):
+                jobs.append((subject, seq, m, gt_frames))
+    if no_gt:
+        log.warning("no per-frame ground truth for %s", ", ".join(f"{s}/{q}" for s, q in no_gt))
+    total = sum(len(j[3]) for j in jobs)
+    out = []
+    with tqdm(total=total, desc="BUFF errors", unit="frame", disable=not progress, leave=False) as bar:
+        for subject, seq, m, gt_frames in jobs:
+            est_frames = frame_files(m.folder_path(subject, seq), seq)
+            rec = SequenceErrors(subject, seq, m.name, list(gt_frames))
+            for frame, gt_path in gt_frames.items():
+                posed, unposed = (evaluate_frame(gt_path, est_frames[frame], scale) if frame in est_frames
+                                  else (None, None))
+                rec.posed.append(posed)
+                rec.unposed.append(unposed)
+                bar.update()
+            if rec.missing:
+                log.warning("%s: no body for %d of %d ground-truth frames of %s/%s", m.name, len(rec.missing),
+                            len(rec.frames), subject, seq)
+            out.append(rec)
+    return BuffResults(sequences=out, methods=[m.name for m in methods], no_ground_truth=no_gt)
+
+
+@dataclass
+class Table:
+    """Table 1: columns (garment, subject); blocks[action][method] = per-column values (mm, NaN = no result)."""
+
+    columns: list[tuple[str, str]]
+    blocks: dict[str, dict[str, list[float]]]
+
+    def average(self, action: str, method: str) -> float:
+        """The block's average column: the mean over the method's available cells."""
+        v = np.asarray(self.blocks[action][method], dtype=np.float64)
+        return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+
+    def as_dict(self) -> dict:
+        return {"columns": [list(c) for c in self.columns],
+                "blocks": {a: {m: {"values": v, "average": self.average(a, m)} for m, v in rows.items()}
+                           for a, rows in self.blocks.items()}}
+
+
+def _ordered(values: list[str], preferred: list[str] | None) -> list[str]:
+    """Unique values, those in `preferred` first in its order, then the rest sorted."""
+    pref = [v for v in (preferred or []) if v in values]
+    return pref + sorted(set(values) - set(pref))
+
+
+def buff_table(results: BuffResults, direction: str = "forward", unposed: bool = False,
+               subjects: list[str] | None = None, garments: list[str] | None = None,
+               actions: list[str] | None = None) -> Table:
+    """Sequence means arranged as Table 1; subjects/garments/actions give the preferred order (e.g. the data spec's)."""
+    seqs = results.sequences
+    g_order = _ordered([s.garment for s in seqs], garments)
+    s_order = _ordered([s.subject for s in seqs], subjects)
+    cols = [(g, s) for g in g_order for s in s_order if any(r.garment == g and r.subject == s for r in seqs)]
+    blocks: dict[str, dict[str, list[float]]] = {}
+    for a in _ordered([s.action for s in seqs], actions):
+        blocks[a] = {}
+        for m in results.methods:
+            cell = {(r.garment, r.subject): r.mean(direction, unposed) for r in seqs if r.action == a and r.method == m}
+            if cell:
+                blocks[a][m] = [cell.get(c, float("nan")) for c in cols]
+    return Table(columns=cols, blocks=blocks)
+
+
+def _fmt(v: float) -> str:
+    return "–" if not np.isfinite(v) else f"{v:.2f}"
+
+
+def table_markdown(table: Table, garment_names: dict[str, str] | None = None,
+                   action_names: dict[str, str] | None = None) -> str:
+    """The table as Markdown in the supplementary's layout (a cloth-style row, then per motion a subject row and method rows)."""
+    gn, an = garment_names or {}, action_names or {}
+    styles, prev = [], None
+    for g, _ in table.columns:
+        styles.append(gn.get(g, g) if g != prev else "")
+        prev = g
+    lines = ["| cloth style | " + " | ".join(styles) + " | Avrg. |",
+             "|---|" + "---:|" * (len(table.columns) + 1)]
+    for action, rows in table.blocks.items():
+        title = an.get(action, action.replace("_", " "))
+        lines.append(f"| **{title}** | " + " | ".join(f"**{s}**" for _, s in table.columns) + " | **Avrg.** |")
+        for m, vals in rows.items():
+            lines.append(f"| {m} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(table.average(action, m))} |")
+    text = "\n".join(lines) + "\n"
+    if any(not np.isfinite(v) for rows in table.blocks.values() for vals in rows.values() for v in vals):
+        text += "\n– : no result for that sequence; averages are over the available cells.\n"
+    return text
+
+
+def table_csv(table: Table) -> str:
+    """The table as CSV: one row per (motion, method), one column per garment/subject, then the average."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["motion", "method"] + [f"{g}/{s}" for g, s in table.columns] + ["average"])
+    for action, rows in table.blocks.items():
+        for m, vals in rows.items():
+            w.writerow([action, m] + [f"{v:.4f}" if np.isfinite(v) else "" for v in vals]
+                       + [f"{table.average(action, m):.4f}"])
+    return buf.getvalue()

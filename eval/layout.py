@@ -1,0 +1,129 @@
+"""Where results and ground truth live: method folders of per-frame bodies and the matching ground-truth files.
+
+Results: `<out>/<subject>/<garment>_<action>/<method>/<garment>_<action>.<NNNNNN>.ply`.
+Ground truth: `<root>/ground_truth/<subject>/<garment>_<action>/<garment>_<action>.<NNNNNN>.ply`
+and `markers.npz` beside them. Any folder of per-frame PLY bodies in this layout is a method.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from toolkit.errors import UnderclothError
+
+NOT_BODIES = ("registration", "labels")
+METHOD_ORDER = ("naive", "visible_skin", "fusion")
+FRAME_DIGITS = 6
+
+
+@dataclass(frozen=True)
+class MethodSource:
+    """One method's bodies: `<out>/<subject>/<seq>/<folder>/<seq>.<NNNNNN>.ply`; name is `folder` or `label/folder`."""
+
+    name: str
+    out: Path
+    folder: str
+    label: str | None = None
+
+    def folder_path(self, subject: str, seq: str) -> Path:
+        """The method's folder for one sequence."""
+        return self.out / subject / seq / self.folder
+
+    def frame_path(self, subject: str, seq: str, frame: int) -> Path:
+        """The method's body PLY for one frame."""
+        return self.folder_path(subject, seq) / frame_name(seq, frame)
+
+    def run_json(self, subject: str, seq: str) -> Path:
+        """The sequence's run.json (settings, versions, per-stage timings)."""
+        return self.out / subject / seq / "run.json"
+
+
+def frame_name(seq: str, frame: int, ext: str = "ply") -> str:
+    """`<seq>.<NNNNNN>.<ext>`."""
+    return f"{seq}.{frame:0{FRAME_DIGITS}d}.{ext}"
+
+
+def split_sequence(seq: str) -> tuple[str, str]:
+    """(garment, action) of a `<garment>_<action>` folder name: the garment is the text before the first underscore."""
+    garment, _, action = seq.partition("_")
+    return garment, action or garment
+
+
+def frame_files(folder: Path, seq: str) -> dict[int, Path]:
+    """Frame number -> PLY path of the `<seq>.<NNNNNN>.ply` files in folder (empty if none or no folder)."""
+    if not folder.is_dir():
+        return {}
+    pat = re.compile(rf"^{re.escape(seq)}\.(\d{{{FRAME_DIGITS}}})\.ply$")
+    found = {}
+    for p in folder.iterdir():
+        m = pat.match(p.name)
+        if m:
+            found[int(m.group(1))] = p
+    return dict(sorted(found.items()))
+
+
+def discover_methods(out: str | Path, label: str | None = None) -> list[MethodSource]:
+    """Every method folder under a results folder that holds per-frame bodies, in the report's row order."""
+    out = Path(out)
+    if not out.is_dir():
+        raise UnderclothError(f"{out}: results folder not found; pass the --out folder of `undercloth fit`")
+    folders = set()
+    for seq_dir in out.glob("*/*"):
+        if not seq_dir.is_dir():
+            continue
+        for d in seq_dir.iterdir():
+            if d.is_dir() and d.name not in NOT_BODIES and frame_files(d, seq_dir.name):
+                folders.add(d.name)
+    return sort_methods([MethodSource(name=f if label is None else f"{label}/{f}", out=out, folder=f, label=label)
+                         for f in folders])
+
+
+def _order_key(m: MethodSource):
+    rank = METHOD_ORDER.index(m.folder) if m.folder in METHOD_ORDER else (
+        len(METHOD_ORDER) + 1 if m.folder == "detailed" else len(METHOD_ORDER))
+    return (rank, m.label is None, m.name)
+
+
+def sort_methods(methods: list[MethodSource]) -> list[MethodSource]:
+    """Rows from the simplest baseline to the method: naive, visible_skin, fusion, others, then `detailed` (labelled runs first)."""
+    return sorted(methods, key=_order_key)
+
+
+def select_methods(methods: list[MethodSource], patterns: list[str] | None) -> list[MethodSource]:
+    """Methods whose name matches one of the shell patterns (in the patterns' order), or all when patterns is None."""
+    if not patterns:
+        return methods
+    chosen: list[MethodSource] = []
+    for pat in patterns:
+        hits = [m for m in methods if fnmatch.fnmatchcase(m.name, pat) and m not in chosen]
+        if not hits:
+            names = ", ".join(m.name for m in methods) or "none"
+            raise UnderclothError(f"--methods {pat}: no such method folder in the results (found: {names})")
+        chosen.extend(hits)
+    return chosen
+
+
+def parse_results_arg(arg: str) -> tuple[str | None, Path]:
+    """`DIR` or `LABEL=DIR` -> (label or None, DIR)."""
+    label, sep, path = arg.partition("=")
+    if sep and label and "/" not in label:
+        return label, Path(path)
+    return None, Path(arg)
+
+
+def gt_sequence_dir(root: Path, subject: str, seq: str) -> Path:
+    """`<root>/ground_truth/<subject>/<seq>`."""
+    return Path(root) / "ground_truth" / subject / seq
+
+
+def result_sequences(methods: list[MethodSource]) -> list[tuple[str, str]]:
+    """(subject, seq) pairs that at least one method has bodies for, sorted."""
+    pairs = set()
+    for m in methods:
+        for seq_dir in m.out.glob(f"*/*/{m.folder}"):
+            if frame_files(seq_dir, seq_dir.parent.name):
+                pairs.add((seq_dir.parent.parent.name, seq_dir.parent.name))
+    return sorted(pairs)

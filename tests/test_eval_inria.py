@@ -1,0 +1,108 @@
+"""eval.inria: correspondence frames, landmark errors with known answers, cumulative curves, the layout reader."""
+
+import json
+
+import numpy as np
+import pytest
+
+from eval.inria import correspondence_frames, cumulative_curve, evaluate_inria, landmark_errors
+from eval.layout import discover_methods, frame_name
+from test_eval_metrics import toy_model
+from toolkit.body.lbs import pose_body
+from toolkit.errors import UnderclothError
+from toolkit.geometry import vertex_normals
+from toolkit.scan import write_ply
+
+MARKER_VERTS = np.array([5, 100, 333, 600, 777])
+
+
+def posed_sequence(model, n_frames):
+    """Bodies (K, N, 3) bending over time and markers (K, L, 3) 10 mm out along the normals of MARKER_VERTS."""
+    bodies, markers = [], []
+    for k in range(n_frames):
+        V = pose_body(model, np.array([[0, 0.05 * k, 0], [0.04 * k, 0, 0]]), np.array([0.0, 0.9, 0.01 * k])).vertices
+        bodies.append(V)
+        markers.append(V[MARKER_VERTS] + 0.01 * vertex_normals(V, model.f)[MARKER_VERTS])
+    return np.array(bodies), np.array(markers)
+
+
+def test_correspondence_frames_spread_over_usable_frames():
+    usable = np.ones(30, bool)
+    usable[:4] = False
+    idx = correspondence_frames(usable, 10)
+    assert len(idx) == 10 and idx[0] == 4 and idx[-1] == 29 and np.all(np.diff(idx) > 0)
+    assert list(correspondence_frames(usable[:7], 10)) == [4, 5, 6]
+
+
+def test_markers_off_the_surface_give_their_offset():
+    model = toy_model()
+    bodies, markers = posed_sequence(model, 12)
+    err, sets = landmark_errors(bodies, markers, n_sets=10)
+    assert len(sets) == 10
+    np.testing.assert_allclose(err, 0.01, atol=1e-9)
+
+
+def test_unseen_markers_and_missing_bodies_are_nan():
+    model = toy_model()
+    bodies, markers = posed_sequence(model, 8)
+    markers[2, 1] = np.nan
+    bodies[5] = np.nan
+    err, sets = landmark_errors(bodies, markers, n_sets=4)
+    assert 5 not in sets
+    assert np.isnan(err[2, 1]) and np.isnan(err[5]).all()
+    assert np.isfinite(err[2, 0]) and np.isfinite(err[[0, 1, 3, 4, 6, 7]]).all()
+
+
+def test_averaging_over_sets_reduces_one_bad_correspondence():
+    """A marker that sits over a different vertex in one frame only is mismatched in one of the sets."""
+    model = toy_model()
+    bodies, markers = posed_sequence(model, 10)
+    markers[0, 0] = bodies[0, 400]
+    err, _ = landmark_errors(bodies, markers, n_sets=10)
+    one_set, _ = landmark_errors(bodies, markers, n_sets=1)
+    bad = np.arange(1, 10)
+    assert np.all(err[bad, 0] < one_set[bad, 0])
+    np.testing.assert_allclose(err[bad, 1:], 0.01, atol=1e-9)
+
+
+def test_cumulative_curve_known_shares():
+    d, share = cumulative_curve(np.array([1.0, 2.0, 3.0, 4.0, np.nan]), d_max=4.0, n=9)
+    np.testing.assert_allclose(d, np.linspace(0, 4, 9))
+    assert share[0] == 0.0 and share[5] == 0.5 and share[-1] == 1.0
+    assert np.all(np.diff(share) >= 0)
+
+
+def write_inria(tmp_path, n_frames=12):
+    """An INRIA-like layout in mm: scans, markers.npz, a `detailed` method equal to the truth and a shifted `naive`."""
+    model = toy_model()
+    bodies, markers = posed_sequence(model, n_frames)
+    root, out, seq = tmp_path / "data", tmp_path / "out", "layered_knee"
+    (root / "ground_truth" / "s1" / seq).mkdir(parents=True)
+    (root / "dataset.json").write_text(json.dumps({"kind": "inria", "units": "mm", "fps": 30, "subjects": {"s1": {}}}))
+    np.savez(root / "ground_truth" / "s1" / seq / "markers.npz", positions=markers * 1000,
+             names=np.array([f"m{i}" for i in range(len(MARKER_VERTS))]))
+    for k in range(n_frames):
+        write_ply(root / "sequences" / "s1" / seq / frame_name(seq, 10 + k), bodies[k] * 1000, model.f)
+        write_ply(out / "s1" / seq / "detailed" / frame_name(seq, 10 + k), bodies[k] * 1000, model.f)
+        write_ply(out / "s1" / seq / "naive" / frame_name(seq, 10 + k), (bodies[k] + [0, 0, 0.005]) * 1000, model.f)
+    return root, out, model
+
+
+def test_evaluate_inria_layout(tmp_path):
+    root, out, _ = write_inria(tmp_path)
+    res = {r.method: r for r in evaluate_inria(root, discover_methods(out), "mm", n_sets=10, progress=False)}
+    assert set(res) == {"naive", "detailed"}
+    assert res["detailed"].mean() == pytest.approx(10.0, abs=1e-4)
+    assert res["detailed"].frames[0] == 10 and len(res["detailed"].correspondence_frames) == 10
+    np.testing.assert_allclose(res["detailed"].frame_mean(), 10.0, atol=1e-4)
+    assert res["naive"].as_dict()["marker_names"][0] == "m0"
+
+
+def test_topology_change_is_a_clear_error(tmp_path):
+    root, out, model = write_inria(tmp_path)
+    seq = "layered_knee"
+    V = model.v_template[:-3]
+    F = model.f[np.all(model.f < len(V), axis=1)]
+    write_ply(out / "s1" / seq / "detailed" / frame_name(seq, 12), V * 1000, F)
+    with pytest.raises(UnderclothError, match="one topology"):
+        evaluate_inria(root, discover_methods(out), "mm", progress=False)
