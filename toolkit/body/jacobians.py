@@ -1,0 +1,169 @@
+"""Analytic Jacobians of posed vertices with respect to pose, translation, shape and template.
+
+The posed vertices are those of `toolkit.body.lbs.pose_body(model, pose, trans,
+beta, template)`, with the skinning joints always J(beta) (beta None = zeros).
+Layout, chosen for a solver that Schur-complements the global block:
+
+- `d_globals` (N, 3, P) dense, columns `[pose 3 J | trans 3 | beta B]`
+  (SMPL: P = 72 + 3 + 10 = 85), i.e. d v[n, a] / d g[p];
+- `d_template` (N, 3, 3): the block-diagonal derivative d v[n] / d t[n] of a
+  vertex with respect to its own rest position (the blended rotation
+  sum_j w_nj G_j; joints come from J(beta), so no other vertex moves).
+
+Derivation (world frame): a rotation increment of joint k, dR_k = [Jl(r_k) dr]_x R_k
+with Jl the left Jacobian of SO(3), turns the whole subtree of k rigidly about
+the posed joint g_k with angular velocity w = G_parent(k) Jl(r_k) dr. So
+d v_n / d r_k = [w]_x (sum_{j in sub(k)} w_nj A_j t_n - W_nk g_k) with
+W_nk = sum_{j in sub(k)} w_nj, plus the pose correctives' share. Moving a rest
+joint J_m by dJ moves every point skinned to its subtree by
+(G_parent(m) - G_m) dJ, so d v_n / d J_m = W_nm (G_parent(m) - G_m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.body.lbs import Posed, pose_body, skew
+from toolkit.body.model import BodyModel
+
+
+@dataclass
+class BodyJacobian:
+    """Posed body and its derivatives: `posed` (lbs.Posed), `d_globals` (N, 3, P) with columns
+    [pose 3 J | trans 3 | beta B], `d_template` (N, 3, 3) block diagonal; `n_pose`, `n_betas` sizes."""
+
+    posed: Posed
+    d_globals: np.ndarray
+    d_template: np.ndarray
+    n_pose: int
+    n_betas: int
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """Posed vertices (N, 3)."""
+        return self.posed.vertices
+
+    @property
+    def pose_slice(self) -> slice:
+        return slice(0, self.n_pose)
+
+    @property
+    def trans_slice(self) -> slice:
+        return slice(self.n_pose, self.n_pose + 3)
+
+    @property
+    def beta_slice(self) -> slice:
+        return slice(self.n_pose + 3, self.n_pose + 3 + self.n_betas)
+
+
+def left_jacobian_so3(r: np.ndarray) -> np.ndarray:
+    """Left Jacobians (K, 3, 3) of SO(3) at axis-angle vectors r (K, 3): exp(r + d) ~ exp([Jl d]) exp(r); exact near 0."""
+    r = np.asarray(r, dtype=np.float64).reshape(-1, 3)
+    theta2 = np.einsum("ki,ki->k", r, r)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-3
+    safe = np.where(small, 1.0, theta)
+    b = np.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1 / 6 - theta2 / 120 + theta2**2 / 5040, (safe - np.sin(safe)) / safe**3)
+    K = skew(r)
+    return np.eye(3) + b[:, None, None] * K + c[:, None, None] * (K @ K)
+
+
+def subtree_matrix(parents: np.ndarray) -> np.ndarray:
+    """(J, J) 0/1 matrix D with D[j, k] = 1 when joint j is k or one of its descendants."""
+    nj = len(parents)
+    D = np.eye(nj)
+    for j in range(1, nj):
+        D[j] = np.maximum(D[j], D[parents[j]])
+    return D
+
+
+def _model_constants(model: BodyModel) -> dict:
+    """Per-model constants cached on the model: subtree matrix, subtree weights W (N, J), J_regressor . shapedirs."""
+    cache = model._cache
+    if "jac_D" not in cache:
+        D = subtree_matrix(model.parents)
+        cache["jac_D"] = D
+        cache["jac_W"] = np.ascontiguousarray(model.weights @ D)
+        S = model.shapedirs.reshape(model.n_vertices, -1)
+        cache["jac_JS"] = np.asarray(model.J_regressor @ S).reshape(model.n_joints, 3, model.n_betas)
+        cache["jac_wsum"] = model.weights.sum(axis=1)
+        if model.posedirs is not None:
+            cache["jac_posedirs"] = np.ascontiguousarray(
+                model.posedirs.reshape(model.n_vertices * 3, model.n_joints - 1, 9).transpose(1, 0, 2))
+    return cache
+
+
+def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.ndarray | None = None,
+                  beta: np.ndarray | None = None, template: np.ndarray | None = None,
+                  beta_moves_template: bool | None = None) -> BodyJacobian:
+    """Posed vertices of pose_body(model, pose, trans, beta, template) and their analytic Jacobians.
+
+    pose (J, 3) or (3 J,), trans (3,), beta (B,) (None = zeros; skinning joints
+    are J(beta)), template (N, 3) free-form rest vertices (None = T(beta)).
+    beta_moves_template (default: template is None) adds the rest shape's
+    dependence on beta, d_template . shapedirs, to the beta columns: use it when
+    the template is parametrised as T(beta) + displacement.
+    """
+    nj, nb, n = model.n_joints, model.n_betas, model.n_vertices
+    beta = np.zeros(nb) if beta is None else np.asarray(beta, dtype=np.float64).reshape(-1)
+    if beta.shape[0] < nb:
+        beta = np.concatenate([beta, np.zeros(nb - beta.shape[0])])
+    if beta_moves_template is None:
+        beta_moves_template = template is None
+    posed = pose_body(model, pose, trans, beta, template)
+    pose = np.zeros((nj, 3)) if pose is None else np.asarray(pose, dtype=np.float64).reshape(nj, 3)
+    c = _model_constants(model)
+    W, D = c["jac_W"], c["jac_D"]
+    R, A, T = posed.R, posed.A, posed.vertex_transforms
+    t = posed.rest_vertices
+    G_R = _world_rotations(R, model.parents)
+    g = posed.joints
+    parent_R = np.concatenate([np.eye(3)[None], G_R[model.parents[1:]]])
+
+    omega = parent_R @ left_jacobian_so3(pose)  # (J, 3, 3c): world axis of d r_kc
+    y = (t @ A[:, :, :3].transpose(1, 0, 2).reshape(3 * nj, 3).T).reshape(n, 3, nj) + A[:, :, 3].T
+    u = (y * model.weights[:, None, :]) @ D - W[:, None, :] * g.T  # (N, 3e, J)
+    # d v[n, a] / d r[k, c] = (omega[k, :, c] x u[n, :, k])[a] = sum_e u[n, e, k] Q[k, e, (a, c)]
+    Q = -np.einsum("eab,kbc->keac", _AXIS_SKEW, omega).reshape(nj, 3, 9)
+    d_globals = np.empty((n, 3, 3 * nj + 3 + nb))
+    d_pose = np.ascontiguousarray(u.transpose(2, 0, 1)) @ Q  # (J, N, 9)
+    d_globals[:, :, :3 * nj].reshape(n, 3, nj, 3)[...] = d_pose.reshape(nj, n, 3, 3).transpose(1, 2, 0, 3)
+
+    TR = np.ascontiguousarray(T[:, :, :3])
+    if model.posedirs is not None:
+        dpf = _rotation_derivatives(pose, R)[1:].reshape(nj - 1, 9, 3)  # d pose_feature / d r_kc
+        drest = (c["jac_posedirs"] @ dpf).reshape(nj - 1, n, 3, 3).transpose(1, 2, 0, 3).reshape(n, 3, -1)
+        d_globals[:, :, 3:3 * nj] += TR @ drest
+
+    H = parent_R - G_R
+    H[0] = np.eye(3) - G_R[0]
+    HJS = np.einsum("mab,mbk->mak", H, c["jac_JS"])  # (J, 3, B)
+    d_beta = (W @ HJS.reshape(nj, -1)).reshape(n, 3, nb)
+    if beta_moves_template:
+        d_beta += TR @ model.shapedirs
+    d_globals[:, :, 3 * nj + 3:] = d_beta
+
+    d_globals[:, :, 3 * nj:3 * nj + 3] = c["jac_wsum"][:, None, None] * np.eye(3)
+    return BodyJacobian(posed=posed, d_globals=d_globals, d_template=TR, n_pose=3 * nj, n_betas=nb)
+
+
+_AXIS_SKEW = skew(np.eye(3))  # (3e, 3, 3): [e_e]_x
+
+
+def _world_rotations(R: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """World rotations (J, 3, 3) of the joint frames from local rotations R (J, 3, 3)."""
+    G = np.empty_like(R)
+    G[0] = R[0]
+    for j in range(1, len(parents)):
+        G[j] = G[parents[j]] @ R[j]
+    return G
+
+
+def _rotation_derivatives(pose: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """d R_k / d r_kc (J, 3, 3, 3c) of local rotations R (J, 3, 3) at axis-angle pose (J, 3)."""
+    Jl = left_jacobian_so3(pose)  # (J, 3, 3c)
+    K = skew(Jl.transpose(0, 2, 1).reshape(-1, 3)).reshape(len(pose), 3, 3, 3)  # (J, c, 3, 3)
+    return np.einsum("kcab,kbd->kadc", K, R)
