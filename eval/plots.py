@@ -1,0 +1,90 @@
+"""Figures of the evaluation as PNG (matplotlib, Agg backend, no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from eval.buff import SequenceErrors, Table  # noqa: E402
+from toolkit.io_atomic import atomic_path  # noqa: E402
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write a figure to PNG atomically and close it."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _finish(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:
+    """Label, grid and legend a line plot's axes, then save it."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def plot_frame_errors(records: list[SequenceErrors], path: str | Path, title: str = "",
+                      direction: str = "forward") -> Path:
+    """Per-frame mean error (mm) against frame number, one line per method of one sequence."""
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for r in records:
+        y = r.frame_values(direction)
+        ax.plot(r.frames, y, marker="o" if len(r.frames) < 30 else None, ms=3,
+                label=f"{r.method} ({r.mean(direction):.2f} mm)")
+    ax.set_ylim(bottom=0)
+    return _finish(fig, ax, path, "frame", "mean error (mm)", title)
+
+
+def plot_landmark_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str = "") -> Path:
+    """Percentage of landmarks with error below d against d (mm), one line per method; curves[method] = (d, share)."""
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for name, (d, share) in curves.items():
+        ax.plot(d, 100.0 * share, label=name)
+    ax.set_ylim(0, 100)
+    ax.set_xlim(left=0)
+    return _finish(fig, ax, path, "d (mm)", "landmarks with error < d (%)", title)
+
+
+def plot_landmark_frames(series: dict[str, tuple[list[int], np.ndarray]], path: str | Path, title: str = "") -> Path:
+    """Per-frame average landmark error (mm) against frame index, one line per method; series[method] = (frames, errors)."""
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for name, (frames, err) in series.items():
+        ax.plot(frames, err, label=f"{name} ({np.nanmean(err):.1f} mm)" if np.isfinite(err).any() else name)
+    ax.set_ylim(bottom=0)
+    return _finish(fig, ax, path, "frame", "average landmark error (mm)", title)
+
+
+def plot_table_bars(table: Table, path: str | Path, garment_names: dict[str, str] | None = None,
+                    action_names: dict[str, str] | None = None) -> Path:
+    """Grouped bar chart of Table 1: one panel per motion, a group per subject column plus the average, a bar per method."""
+    gn, an = garment_names or {}, action_names or {}
+    actions = list(table.blocks)
+    methods = list(dict.fromkeys(m for rows in table.blocks.values() for m in rows))
+    labels = [f"{s}\n{gn.get(g, g)}" for g, s in table.columns] + ["Avrg."]
+    fig, axes = plt.subplots(len(actions), 1, figsize=(max(6, 0.9 * len(labels) * max(1, len(methods)) / 2 + 3),
+                                                       2.8 * len(actions)), squeeze=False)
+    width = 0.8 / max(1, len(methods))
+    x = np.arange(len(labels))
+    for ax, action in zip(axes[:, 0], actions):
+        for i, m in enumerate(methods):
+            if m not in table.blocks[action]:
+                continue
+            vals = list(table.blocks[action][m]) + [table.average(action, m)]
+            ax.bar(x + (i - (len(methods) - 1) / 2) * width, vals, width, label=m)
+        ax.set_xticks(x, labels, fontsize=7)
+        ax.set_ylabel("mean error (mm)")
+        ax.set_title(an.get(action, action.replace("_", " ")), fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=8, ncol=min(4, len(methods)))
+    fig.tight_layout()
+    return save_figure(fig, path)
