@@ -115,25 +115,45 @@ class MeshQuery:
 
 
 class PointIndex:
-    """Nearest-neighbour queries against a fixed point set (P, 3) (scipy cKDTree, all cores)."""
+    """Nearest-neighbour queries against a fixed point set (P, 3); build once, query often.
+
+    k-nearest queries use Open3D's NearestNeighborSearch (float32 relative to
+    the centre; measured faster than scipy's cKDTree, see eval.bench_geometry),
+    distances are recomputed in float64; radius queries use a cKDTree built on
+    first use.
+    """
 
     def __init__(self, points: np.ndarray):
+        import open3d as o3d
+
         self.points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(self.points) == 0:
             raise ValueError("PointIndex needs at least one point")
-        self._tree = cKDTree(self.points)
+        self.centre = self.points.mean(axis=0)
+        self._o3d = o3d
+        self._nns = o3d.core.nns.NearestNeighborSearch(
+            o3d.core.Tensor((self.points - self.centre).astype(np.float32)))
+        self._nns.knn_index()
+        self._tree = None
 
     def nearest(self, q: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """Distances and indices of the k nearest points: (Q,) each for k = 1, else (Q, k)."""
+        """Distances and indices of the k nearest points, nearest first: (Q,) each for k = 1, else (Q, k)."""
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
         k_eff = min(k, len(self.points))
-        dist, idx = self._tree.query(q, k=k_eff, workers=-1)
-        if k > 1 and k_eff == 1:
-            dist, idx = dist[:, None], idx[:, None]
-        return dist, idx.astype(np.int64)
+        if len(q) == 0:
+            shape = (0,) if k == 1 else (0, k_eff)
+            return np.zeros(shape), np.zeros(shape, dtype=np.int64)
+        idx, _ = self._nns.knn_search(self._o3d.core.Tensor((q - self.centre).astype(np.float32)), k_eff)
+        idx = idx.numpy().astype(np.int64).reshape(len(q), k_eff)
+        dist = np.linalg.norm(self.points[idx] - q[:, None, :], axis=2)
+        if k == 1:
+            return dist[:, 0], idx[:, 0]
+        return dist, idx
 
     def within(self, q: np.ndarray, radius: float) -> list[np.ndarray]:
         """Indices of the points within `radius` of each query (Q lists of int arrays)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
         return [np.asarray(i, dtype=np.int64)
                 for i in self._tree.query_ball_point(q, radius, workers=-1)]
