@@ -1,0 +1,78 @@
+# What a data spec (data_specs/<kind>.yaml) may contain; toolkit/specs.py checks every spec against it.
+#
+# A rule has a `type`: str, number (int or float), int, bool, list (of `items`), dict (fixed `keys`,
+# anything else is an error) or map (free keys, each value checked against `values`).
+# Options: `required: true`, `nullable: true` (null allowed), `enum: [...]`, `min:` (numbers),
+# `key_type: int` (maps whose keys are integers; keys are strings otherwise), `doc:` (what it means).
+# `extends: <kind>` inherits another spec: dict values merge key by key, every other value (maps
+# included) is replaced as a whole. Required keys are checked after `extends:` is resolved.
+# Adding a key: add it to the spec files that use it and a rule for it here.
+type: dict
+keys:
+  extends: {type: str, doc: name of the spec this one inherits from (see above)}
+  name: {type: str, required: true, doc: display name of the dataset}
+  description: {type: str}
+  layout: {type: str, enum: [buff], required: true, doc: folder layout (shared/DATA-LAYOUT.md)}
+  units: {type: str, enum: [mm, m], required: true, doc: coordinate units of scans and ground truth when dataset.json does not say}
+  fps: {type: number, min: 0, required: true, doc: frames per second; a frame's time is its number / fps}
+  colour: {type: bool, required: true, doc: scans carry per-vertex colour}
+  synthetic: {type: bool, doc: written by the project's generator (exact ground truth)}
+  subjects:
+    type: map
+    required: true
+    doc: subject id -> facts about the subject
+    values:
+      type: dict
+      keys:
+        gender: {type: str, enum: [female, male], nullable: true, doc: null when not known}
+        note: {type: str}
+  garments:
+    type: map
+    required: true
+    doc: garment code (text before the first underscore of a sequence folder) -> description
+    values: {type: str}
+  actions: {type: list, items: {type: str}, required: true, doc: motion names in table order}
+  labels:
+    type: map
+    doc: label value in labels.<NNNNNN>.npy -> meaning
+    key_type: int
+    values: {type: str}
+  weights:
+    type: dict
+    required: true
+    doc: single-frame objective weights (lambda), terms normalised by their residual counts
+    keys:
+      skin: {type: number, min: 0, required: true}
+      outside: {type: number, min: 0, required: true}
+      fit: {type: number, min: 0, required: true}
+      cpl: {type: number, min: 0, required: true}
+      prior: {type: number, min: 0, required: true}
+  refine:
+    type: dict
+    required: true
+    doc: per-frame detail refinement
+    keys:
+      skin_factor: {type: number, min: 0, required: true, doc: l_skin multiplier}
+  fusion:
+    type: dict
+    required: true
+    keys:
+      sample_period_s: {type: number, min: 0, required: true, doc: one frame every this many seconds goes into the fusion scan}
+  initialisation:
+    type: dict
+    doc: pose initialisation protocol
+    keys:
+      landmarks: {type: bool, doc: initialise the pose from init_joints.npz (given landmarks)}
+  eval:
+    type: dict
+    doc: evaluation protocol
+    keys:
+      metric: {type: str, enum: [gt_to_estimate, landmark_to_body], required: true}
+      bidirectional: {type: bool, doc: also report the estimate-to-GT and symmetric mean}
+      units_out: {type: str, enum: [mm, m], doc: units of reported errors}
+      correspondence_sets: {type: int, min: 1, doc: marker-to-vertex correspondences computed in this many frames}
+      landmark_thresholds_mm: {type: list, items: {type: number}, doc: x axis of the landmark accuracy curve}
+      paper:
+        type: map
+        doc: published averages per method (mm) for comparison, method -> action -> value
+        values: {type: map, values: {type: number}}
