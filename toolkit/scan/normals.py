@@ -13,6 +13,15 @@ def _unit(n: np.ndarray) -> np.ndarray:
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
+def _tangential(points: np.ndarray, normals: np.ndarray, nb: np.ndarray) -> np.ndarray:
+    """(P, k) weights in [0, 1] of neighbours nb (P, k): 1 in the point's tangent plane, 0 beyond 30 degrees
+    off it (neighbours across a thin gap, e.g. arm and torso, lie along the normal)."""
+    d = points[nb] - points[:, None, :]
+    norm = np.linalg.norm(d, axis=2)
+    along = np.abs(np.einsum("pkc,pc->pk", d, normals)) / np.maximum(norm, 1e-300)
+    return np.clip(1.0 - 4.0 * along ** 2, 0.0, 1.0) * (norm > 0)
+
+
 def orient_mesh_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Flip vertex normals (N, 3) per connected component so that each component encloses positive volume.
 
@@ -51,11 +60,14 @@ def orient_point_normals(points: np.ndarray, normals: np.ndarray, n_coarse: int 
     cp, cn = points[sub], normals[sub]
     index = PointIndex(cp)
     _, wide = index.nearest(cp, k=min(48, len(sub)))
-    score = np.einsum("ij,ij->i", cn, cp - cp[wide].mean(axis=1))
+    t_wide = _tangential(cp, cn, wide)
+    offset = cp - np.einsum("pk,pkc->pc", t_wide, cp[wide]) / np.maximum(t_wide.sum(1), 1e-12)[:, None]
+    score = np.einsum("ij,ij->i", cn, offset)
     _, nb = index.nearest(cp, k=min(12, len(sub)))
     rows = np.repeat(np.arange(len(sub)), nb.shape[1])
-    w = np.einsum("ij,ij->i", cn[rows], cn[nb.ravel()])
+    w = np.einsum("ij,ij->i", cn[rows], cn[nb.ravel()]) * _tangential(cp, cn, nb).ravel()
     W = sp.csr_matrix((w / nb.shape[1], (rows, nb.ravel())), shape=(len(sub), len(sub)))
+    W = 0.5 * (W + W.T)
     f = score / (np.abs(score).max() + 1e-300)
     for _ in range(iterations):
         f = 0.5 * f + 0.5 * (W @ f)
