@@ -48,11 +48,9 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (N, 3) of a triangle mesh; zero rows for vertices in no face."""
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    fn = face_normals(V, F, unit=False)
-    n = np.zeros_like(V)
-    for k in range(3):
-        for c in range(3):
-            n[:, c] += np.bincount(F[:, k], weights=fn[:, c], minlength=len(V))
+    fn = np.repeat(face_normals(V, F, unit=False), 3, axis=0)
+    idx = F.ravel()
+    n = np.stack([np.bincount(idx, weights=fn[:, c], minlength=len(V)) for c in range(3)], axis=1)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 

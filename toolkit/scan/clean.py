@@ -16,6 +16,23 @@ from toolkit.scan.io import Scan
 log = logging.getLogger(__name__)
 
 
+def unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First occurrence (U,) of each distinct row of an int array (N, k), sorted by position, and the
+    inverse (N,) mapping each row to its representative's position in that list."""
+    order = np.lexsort(a.T[::-1])
+    s = a[order]
+    new = np.ones(len(a), dtype=bool)
+    new[1:] = (s[1:] != s[:-1]).any(axis=1)
+    group = np.cumsum(new) - 1
+    first_in_group = np.minimum.reduceat(order, np.flatnonzero(new)) if len(a) else order
+    rank = np.argsort(first_in_group, kind="stable")
+    position = np.empty_like(rank)
+    position[rank] = np.arange(len(rank))
+    inverse = np.empty(len(a), dtype=np.int64)
+    inverse[order] = position[group]
+    return first_in_group[rank], inverse
+
+
 def _point_components(points: np.ndarray, k: int = 8, spacing_factor: float = 5.0) -> np.ndarray:
     """(P,) component label of a point cloud: points joined to neighbours closer than
     `spacing_factor` times the median nearest-neighbour spacing."""
@@ -44,13 +61,11 @@ def clean_scan(scan: Scan, min_component_fraction: float = 0.002,
     counts["nonfinite_points"] = int((~finite).sum())
     s = scan.subset(finite) if counts["nonfinite_points"] else scan
 
-    key = np.round(s.points / duplicate_tolerance_m).astype(np.int64)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    first, inverse = unique_rows(np.round(s.points / duplicate_tolerance_m).astype(np.int64))
     counts["duplicate_vertices"] = len(s.points) - len(first)
     if counts["duplicate_vertices"]:
         faces = None if s.faces is None else first[inverse[s.faces]]
-        s = s.subset(np.sort(first), faces=faces)
+        s = s.subset(first, faces=faces)
 
     if s.faces is not None:
         f = s.faces
@@ -59,9 +74,9 @@ def clean_scan(scan: Scan, min_component_fraction: float = 0.002,
         degenerate = repeated | (area2 <= (1e-3 * duplicate_tolerance_m) ** 2)
         counts["degenerate_faces"] = int(degenerate.sum())
         f = f[~degenerate]
-        _, keep_f = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+        keep_f, _ = unique_rows(np.sort(f, axis=1))
         counts["duplicate_faces"] = len(f) - len(keep_f)
-        f = f[np.sort(keep_f)]
+        f = f[keep_f]
         used = np.zeros(len(s.points), dtype=bool)
         used[f.ravel()] = True
         counts["unreferenced_vertices"] = int((~used).sum())
@@ -100,8 +115,7 @@ def downsample(scan: Scan, n: int | None = None, voxel: float | None = None, see
     else:
         cell = np.floor(scan.points / voxel)
         off = np.linalg.norm(scan.points - (cell + 0.5) * voxel, axis=1)
-        _, inverse = np.unique(cell.astype(np.int64), axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
+        _, inverse = unique_rows(cell.astype(np.int64))
         order = np.lexsort((off, inverse))
         first = np.ones(len(order), dtype=bool)
         first[1:] = inverse[order][1:] != inverse[order][:-1]
