@@ -27,6 +27,24 @@ labels:
   3: further garments
 weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 refine: {skin_factor: 10}
+solver:
+  length_unit_m: 0.01
+  sigma_m: [0.1, 0.05, 0.03]
+  tau_m: 0.1
+  skin_reverse: 1.0
+  max_vertex_dist_m: 0.1
+  max_skin_points: 20000
+  flip_skin_points: 3000
+  cpl_vertex: 0.1
+  cpl_part_factor: {head: 10, hands: 10, feet: 10}
+  pose_prior_sigma: {default: 0.6}
+  iterations_flip: 3
+  iterations_root: 2
+  iterations_joints: 5
+  iterations_globals: 8
+  iterations_free: 4
+  damping: 0.001
+  tolerance: 0.0001
 fusion: {sample_period_s: 0.3333333333333333}
 initialisation: {landmarks: false}
 eval:

@@ -1,0 +1,132 @@
+"""Every fit term's analytic Jacobian against central finite differences (frozen correspondences)."""
+
+import numpy as np
+import pytest
+
+from toolkit.fit import terms as T
+from toolkit.geometry import mesh_edges
+
+from test_jacobians import random_model
+
+
+def _state(model, rng, scale=0.4):
+    pose = rng.normal(size=(24, 3)) * scale
+    pose[2] = 1e-8
+    return T.BodyState(pose, rng.normal(size=3) * 0.1, rng.normal(size=model.n_betas),
+                       rng.normal(size=(model.n_vertices, 3)) * 0.01)
+
+
+def _fd_check(model, state, residual_fn, h=1e-6):
+    """Compare a term's Jg / JD with central differences of residual_fn(state) -> r."""
+    lin = residual_fn(state)
+    x0 = state.globals_vector()
+    P = x0.size
+    if lin.Jg is not None:
+        fd = np.zeros((len(lin.r), P))
+        for p in range(P):
+            e = np.zeros(P)
+            e[p] = h
+            fd[:, p] = (residual_fn(state.with_step(e, None)).r - residual_fn(state.with_step(-e, None)).r) / (2 * h)
+        assert np.abs(lin.Jg - fd).max() <= 1e-5 * max(np.abs(fd).max(), 1e-12)
+    if lin.JD is not None:
+        n = model.n_vertices
+        JD = lin.JD.toarray()
+        fd = np.zeros_like(JD)
+        for c in range(3 * n):
+            dD = np.zeros(3 * n)
+            dD[c] = h
+            fd[:, c] = (residual_fn(state.with_step(np.zeros(P), dD.reshape(n, 3))).r
+                        - residual_fn(state.with_step(np.zeros(P), -dD.reshape(n, 3))).r) / (2 * h)
+        assert np.abs(JD - fd).max() <= 1e-5 * max(np.abs(fd).max(), 1e-12)
+        # the per-coordinate bound: C0 (x) I_3 - JD^T JD is positive semi-definite
+        C = np.kron(lin.C0.toarray(), np.eye(3)) - JD.T @ JD
+        assert np.linalg.eigvalsh(C).min() > -1e-9 * max(np.abs(C).max(), 1e-3)
+    return lin
+
+
+@pytest.fixture
+def setup():
+    rng = np.random.default_rng(0)
+    model = random_model(n=30, n_betas=3)
+    return model, _state(model, rng), rng
+
+
+def test_skin_residuals(setup):
+    model, state, rng = setup
+    S = 40
+    face = rng.integers(0, len(model.f), S)
+    bary = rng.dirichlet(np.ones(3), S)
+    normal = rng.normal(size=(S, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    pts = rng.normal(size=(S, 3))
+    sw = rng.random(S)
+    _fd_check(model, state, lambda st: T.skin_residuals(st.linearise(model), model.f, pts, face, bary, normal, sw))
+
+
+def test_vertex_plane_and_cloth_terms(setup):
+    model, state, rng = setup
+    n = model.n_vertices
+    idx = rng.choice(n, 12, replace=False)
+    q = rng.normal(size=(12, 3))
+    nn = rng.normal(size=(12, 3))
+    nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+    sw = rng.random(12)
+    _fd_check(model, state, lambda st: T.vertex_plane_residuals(st.linearise(model), "x", idx, q, nn, sw))
+    body = state.linearise(model)
+    targets = body.vertices + rng.normal(size=(n, 3)) * 0.01
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    cloth = rng.random(n) < 0.7
+    fit_w = rng.random(n)
+    out, fit = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01)
+    side = np.einsum("ic,ic->i", normals, body.vertices - targets)
+    assert np.all(side[np.isin(np.arange(n), np.flatnonzero(cloth & (side > 0)))] > 0)
+    assert len(out.r) + len(fit.r) == cloth.sum()
+    # energy: weights / N times the squared plane distances in units
+    d = side / 0.01
+    assert np.isclose(out.energy, 100.0 / n * (d[cloth & (side > 0)] ** 2).sum())
+    assert np.isclose(fit.energy, 3.0 / n * (fit_w * d ** 2)[cloth & (side <= 0)].sum())
+    assert np.isclose(out.energy + fit.energy, (out.r @ out.r) + (fit.r @ fit.r))
+
+
+def test_coupling_term(setup):
+    model, state, rng = setup
+    edges = mesh_edges(model.f)
+    K = T.coupling_operator(model.n_vertices, edges, rng.random(len(edges)), rng.random(model.n_vertices))
+    lin = _fd_check(model, state, lambda st: T.coupling_term(st.D, K))
+    assert np.allclose(lin.C0.toarray(), (K.T @ K).toarray())
+
+
+def test_priors_and_joints(setup):
+    model, state, rng = setup
+    sigma = rng.random((24, 3)) + 0.2
+    free = np.ones(24, bool)
+    free[0] = False
+    _fd_check(model, state, lambda st: T.prior_terms(st, sigma, 0.1, free, False)[0])
+    _fd_check(model, state, lambda st: T.prior_terms(st, sigma, 0.1, free, False)[1])
+    joints = rng.normal(size=(24, 3))
+    valid = rng.random(24) < 0.8
+    _fd_check(model, state, lambda st: T.joint_residuals(st.linearise(model), model.J_regressor, joints, valid, 0.01))
+
+
+def test_geman_mcclure_weight_is_derivative():
+    e = np.linspace(-0.1, 0.1, 21)
+    h = 1e-7
+    rho, w = T.geman_mcclure(e, 0.02)
+    drho = (T.geman_mcclure(e + h, 0.02)[0] - T.geman_mcclure(e - h, 0.02)[0]) / (2 * h)
+    assert np.allclose(2 * e * w, drho, atol=1e-8)
+    assert np.all(rho <= e ** 2 + 1e-15) and rho.max() < 0.02 ** 2
+
+
+def test_skin_term_energy_and_reverse(setup):
+    from toolkit.geometry import MeshQuery, vertex_normals
+
+    model, state, rng = setup
+    body = state.linearise(model)
+    pts = body.vertices[:10] + vertex_normals(body.vertices, model.f)[:10] * 0.003
+    lin = T.skin_term(body, model.f, pts, 100.0, 0.02, 0.01)
+    dist = MeshQuery(body.vertices, model.f).closest(pts).dist / 0.01
+    assert len(lin.r) == 10
+    assert np.isclose(lin.energy, 100.0 / 10 * (4 * dist ** 2 / (4 + dist ** 2)).sum())
+    # IRLS residuals never exceed the plane distance, and match it where the closest point is inside a face
+    assert np.all(np.abs(lin.r) <= np.sqrt(100.0 / 10) * dist + 1e-12)

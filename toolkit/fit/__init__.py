@@ -1,0 +1,1 @@
+"""Single-frame fit: energy terms, the structured Gauss-Newton solver and `fit_frame`."""

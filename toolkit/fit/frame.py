@@ -1,0 +1,429 @@
+"""The single-frame fit: initialisation, coarse-to-fine Gauss-Newton / LM, and its `FrameFit` result.
+
+`fit_frame(scan, model, labels, weights, ...)` solves E = l_skin E_skin +
+l_outside E_outside + l_fit E_fit + l_cpl E_cpl + l_prior E_prior (see
+toolkit.fit.terms) for pose, translation, beta and T_Est. Stages: initial
+alignment (from a previous fit, from given joints, or automatic: upright,
+height, facing direction with a front/back flip test), then globals only
+(root and shape first, then all joints, Geman-McClure scale annealed), then
+globals and the free-form template together. Correspondences are recomputed
+at every iteration; a step that raises the true energy is undone and the
+damping raised (Levenberg-Marquardt). Solver settings come from the data
+spec's `solver:` mapping.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.body.model import BodyModel
+from toolkit.errors import UnderclothError
+from toolkit.fit import terms as T
+from toolkit.fit.solver import solve_step
+from toolkit.scan import Scan
+
+log = logging.getLogger(__name__)
+
+TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior")
+
+
+@dataclass
+class FrameFit:
+    """A fitted frame: pose (J, 3) axis-angle, trans (3,), beta (B,), T_Est (N, 3) rest-pose template,
+    vertices (N, 3) posed T_Est, faces (F, 3), energies {term: weighted value, total}, iterations,
+    timings {stage: seconds}; metres."""
+
+    pose: np.ndarray
+    trans: np.ndarray
+    beta: np.ndarray
+    T_Est: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    energies: dict = field(default_factory=dict)
+    iterations: int = 0
+    timings: dict = field(default_factory=dict)
+
+    def save(self, path: str | Path, units: str = "m", ply: bool = True) -> None:
+        """Write `path` (.npz, metres) and, with ply, the posed mesh beside it (.ply, in `units` 'm' or 'mm')."""
+        from toolkit.io_atomic import write_npz
+        from toolkit.scan import write_ply
+
+        path = Path(path)
+        names = sorted(self.energies)
+        write_npz(path, pose=self.pose, trans=self.trans, beta=self.beta, T_Est=self.T_Est,
+                  vertices=self.vertices, faces=self.faces, energy_names=np.array(names, dtype=str),
+                  energy_values=np.array([self.energies[k] for k in names], dtype=np.float64),
+                  iterations=np.array(self.iterations), timing_names=np.array(sorted(self.timings), dtype=str),
+                  timing_values=np.array([self.timings[k] for k in sorted(self.timings)], dtype=np.float64))
+        if ply:
+            scale = {"m": 1.0, "mm": 1000.0}[units]
+            write_ply(path.with_suffix(".ply"), self.vertices * scale, self.faces)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "FrameFit":
+        """Read a FrameFit written by save()."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise UnderclothError(f"{path}: cannot read frame fit ({exc}); re-run the fit") from exc
+        missing = [k for k in ("pose", "trans", "beta", "T_Est", "vertices", "faces") if k not in d]
+        if missing:
+            raise UnderclothError(f"{path}: not a frame fit, missing {missing}; re-run the fit")
+        return cls(pose=d["pose"], trans=d["trans"], beta=d["beta"], T_Est=d["T_Est"], vertices=d["vertices"],
+                   faces=d["faces"],
+                   energies=dict(zip(d["energy_names"].tolist(), d["energy_values"].tolist())),
+                   iterations=int(d["iterations"]),
+                   timings=dict(zip(d["timing_names"].tolist(), d["timing_values"].tolist())))
+
+
+def default_settings() -> dict:
+    """The `solver:` settings of the BUFF data spec."""
+    from toolkit.specs import load_spec
+
+    return load_spec("buff")["solver"]
+
+
+def default_weights() -> dict:
+    """The BUFF objective weights (skin, outside, fit, cpl, prior)."""
+    from toolkit.specs import load_spec
+
+    return load_spec("buff")["weights"]
+
+
+@dataclass
+class _Problem:
+    """Everything fixed during one frame's fit."""
+
+    model: BodyModel
+    s: dict
+    w: dict
+    unit: float
+    skin_points: np.ndarray
+    scan_points: np.ndarray
+    scan_normals: np.ndarray
+    scan_is_skin: np.ndarray
+    any_skin: bool
+    any_cloth: bool
+    index: object
+    geodesic: object
+    K: object
+    pose_sigma: np.ndarray
+    pose_free: np.ndarray
+    free: np.ndarray
+    fix_beta: bool
+
+
+def _part_factors(model: BodyModel, factors: dict) -> np.ndarray:
+    """(N,) coupling multiplier per vertex: factors[group] on the model's semantic groups (max), else 1."""
+    groups = _semantic_groups(model)
+    out = np.ones(model.n_vertices)
+    for name, f in factors.items():
+        if name not in groups:
+            raise UnderclothError(f"data spec solver.cpl_part_factor: unknown body part '{name}'; "
+                                  f"use one of {sorted(groups)}")
+        out[groups[name]] = np.maximum(out[groups[name]], float(f))
+    return out
+
+
+def _semantic_groups(model: BodyModel) -> dict:
+    """The model's semantic vertex groups (toolkit.body.parts; by skinning-weight argmax if it is absent)."""
+    try:
+        from toolkit.body.parts import semantic_groups
+    except ImportError:
+        part = np.argmax(model.weights, axis=1)
+        names = np.array(model.joint_names)[part]
+        by = {"head": ("head", "neck"), "hands": ("left_wrist", "right_wrist", "left_hand", "right_hand"),
+              "feet": ("left_ankle", "right_ankle", "left_foot", "right_foot")}
+        return {k: np.isin(names, v) for k, v in by.items()}
+    return semantic_groups(model)
+
+
+def _coupling(model: BodyModel, s: dict, weight: float, unit: float):
+    """The scalar coupling operator K for E_cpl (edges + weak vertex term, part factors), cached per model."""
+    from toolkit.geometry import mesh_edges
+
+    key = ("fit_cpl", weight, unit, s["cpl_vertex"], tuple(sorted(s["cpl_part_factor"].items())))
+    if key not in model._cache:
+        edges = mesh_edges(model.f)
+        pf = _part_factors(model, s["cpl_part_factor"])
+        ew = weight * np.maximum(pf[edges[:, 0]], pf[edges[:, 1]]) / len(edges) / unit**2
+        vw = weight * s["cpl_vertex"] * pf / model.n_vertices / unit**2
+        model._cache[key] = T.coupling_operator(model.n_vertices, edges, ew, vw)
+    return model._cache[key]
+
+
+def _geodesic(model: BodyModel):
+    """Heat-method geodesic field on the model's template mesh, built once per model."""
+    from toolkit.geometry import GeodesicField
+
+    if "fit_geodesic" not in model._cache:
+        model._cache["fit_geodesic"] = GeodesicField(model.v_template, model.f)
+    return model._cache["fit_geodesic"]
+
+
+def _pose_sigma(model: BodyModel, s: dict) -> np.ndarray:
+    """(J, 3) pose prior standard deviations (radians) from solver.pose_prior_sigma (default + per joint)."""
+    spec = s["pose_prior_sigma"]
+    sig = np.full((model.n_joints, 3), float(spec["default"]))
+    for name, v in spec.items():
+        if name == "default":
+            continue
+        if name not in model.joint_names:
+            raise UnderclothError(f"data spec solver.pose_prior_sigma: unknown joint '{name}'")
+        sig[model.joint_names.index(name)] = float(v)
+    return sig
+
+
+def _evaluate(prob: _Problem, state: T.BodyState, sigma: float, with_D: bool, n_skin: int | None = None):
+    """Linearise every term at `state`: (list of TermLin, total true energy, BodyJacobian)."""
+    model, w, unit, s = prob.model, prob.w, prob.unit, prob.s
+    body = state.linearise(model)
+    out = []
+    if prob.any_skin and w["skin"] > 0:
+        pts = prob.skin_points if n_skin is None else prob.skin_points[:n_skin]
+        out.append(T.skin_term(body, model.f, pts, w["skin"], sigma, unit))
+    reverse = not with_D and prob.any_skin and w["skin"] > 0 and s["skin_reverse"] > 0
+    if reverse or (prob.any_cloth and (w["outside"] > 0 or w["fit"] > 0)):
+        dist, idx = prob.index.nearest(body.vertices)
+        near = dist < s["max_vertex_dist_m"]
+        targets, normals = prob.scan_points[idx], prob.scan_normals[idx]
+        skin_v = near & prob.scan_is_skin[idx]
+    if reverse:
+        out.append(T.skin_reverse_term(body, np.flatnonzero(skin_v), targets, normals,
+                                       w["skin"] * s["skin_reverse"], sigma, unit))
+    if prob.any_cloth and (w["outside"] > 0 or w["fit"] > 0):
+        cloth = near & ~prob.scan_is_skin[idx]
+        if prob.any_skin:
+            d_geo = prob.geodesic.distance(skin_v)
+            fit_w = np.where(np.isfinite(d_geo), np.exp(-d_geo / s["tau_m"]), 0.0)
+        else:
+            fit_w = np.ones(model.n_vertices)
+        out.extend(T.cloth_terms(body, targets, normals, cloth, fit_w, w["outside"], w["fit"], unit))
+    cpl = T.coupling_term(state.D, prob.K)
+    if with_D:
+        out.append(cpl)
+    out.extend(T.prior_terms(state, prob.pose_sigma, w["prior"], prob.pose_free, prob.fix_beta))
+    energy = sum(t.energy for t in out) + (0.0 if with_D else cpl.energy)
+    return out, energy, body
+
+
+def _energies(terms: list[T.TermLin]) -> dict:
+    e = {name: 0.0 for name in TERM_NAMES}
+    for t in terms:
+        e[t.name] += t.energy
+    e["total"] = sum(e[n] for n in TERM_NAMES)
+    return e
+
+
+def _iterate(prob: _Problem, state: T.BodyState, n_iter: int, sigmas: list[float], with_D: bool,
+             free: np.ndarray, n_skin: int | None = None):
+    """Levenberg-Marquardt iterations with correspondences recomputed each time: (state, energy, terms, count)."""
+    mu = prob.s["damping"]
+    n = prob.model.n_vertices
+    terms, energy, _ = _evaluate(prob, state, sigmas[0], with_D, n_skin)
+    done = 0
+    for it in range(n_iter):
+        sigma = sigmas[min(it, len(sigmas) - 1)]
+        if it > 0 and sigma != sigmas[min(it - 1, len(sigmas) - 1)]:
+            terms, energy, _ = _evaluate(prob, state, sigma, with_D, n_skin)
+        for _ in range(4):
+            dx, dD, pred = solve_step(terms, len(free), n, free, with_D, damping=mu)
+            trial = state.with_step(dx, dD)
+            t_terms, t_energy, _ = _evaluate(prob, trial, sigma, with_D, n_skin)
+            done += 1
+            if t_energy <= energy or pred <= 1e-12 * max(energy, 1e-30):
+                break
+            mu *= 10.0
+        if t_energy > energy:
+            break
+        rel = (energy - t_energy) / max(energy, 1e-30)
+        log.debug("it %d sigma %.3f with_D %s: energy %.6g -> %.6g (pred %.3g, mu %.1e) %s", it, sigma, with_D,
+                  energy, t_energy, pred, mu, {k: round(v, 5) for k, v in _energies(t_terms).items()})
+        state, terms, energy = trial, t_terms, t_energy
+        mu = max(mu / 3.0, 1e-6)
+        if rel < prob.s["tolerance"] and sigma == sigmas[-1]:
+            break
+    return state, energy, terms, done
+
+
+def _rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _axis_angle(R: np.ndarray) -> np.ndarray:
+    """Axis-angle (3,) of a rotation matrix (3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def _robust_body_points(points: np.ndarray) -> np.ndarray:
+    """Scan points near the person: within 1.5 m horizontally and 1.5 m vertically of the median (far outliers out)."""
+    med = np.median(points, axis=0)
+    d = points - med
+    keep = (np.hypot(d[:, 0], d[:, 2]) < 1.5) & (np.abs(d[:, 1]) < 1.5)
+    return points[keep] if keep.sum() > 10 else points
+
+
+def _auto_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -> list[T.BodyState]:
+    """Upright initial states facing both ways along the scan's thinnest horizontal axis, feet on the scan's floor."""
+    pts = _robust_body_points(points)
+    xz = pts[:, [0, 2]] - np.median(pts[:, [0, 2]], axis=0)
+    evals, evecs = np.linalg.eigh(xz.T @ xz)
+    side = evecs[:, 1]  # widest horizontal direction: the body's left-right axis
+    yaw = -np.arctan2(side[1], side[0])  # rotation about +Y taking model +X to `side`
+    rest = model.rest_shape(beta)
+    lo, hi = np.percentile(pts[:, 1], [0.5, 99.5])
+    out = []
+    for flip in (0.0, np.pi):
+        R = _rotation_y(yaw + flip)
+        v = rest @ R.T
+        trans = np.array([np.median(pts[:, 0]) - np.median(v[:, 0]), lo - v[:, 1].min(),
+                          np.median(pts[:, 2]) - np.median(v[:, 2])])
+        pose = np.zeros((model.n_joints, 3))
+        pose[0] = _axis_angle(R)
+        # pose_body rotates about the root joint, not the origin: shift so the root stays put
+        j0 = model.rest_joints(beta)[0]
+        trans = trans + R @ j0 - j0
+        out.append(T.BodyState(pose, trans, beta.copy(), np.zeros((model.n_vertices, 3))))
+    return out
+
+
+def _init_from_joints(prob: _Problem, state: T.BodyState, joints: np.ndarray) -> T.BodyState:
+    """Globals fitted to given 3-D joints (J, 3) (NaN = unknown): root from a Procrustes fit, then GN."""
+    model = prob.model
+    valid = np.all(np.isfinite(joints), axis=1)
+    if valid.sum() < 3:
+        raise UnderclothError("init joints: fewer than 3 known joints; give more landmarks or no joints")
+    rest_j = model.rest_joints(state.beta)
+    a, b = rest_j[valid], joints[valid]
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((b - cb).T @ (a - ca))
+    R = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    state = state.copy()
+    state.pose[0] = _axis_angle(R)
+    state.trans = cb - R @ ca + R @ rest_j[0] - rest_j[0]
+    free = prob.free.copy()
+    for _ in range(prob.s["iterations_joints"]):
+        body = state.linearise(model)
+        jt = T.joint_residuals(body, model.J_regressor, joints, valid, prob.unit)
+        priors = T.prior_terms(state, prob.pose_sigma, prob.w["prior"], prob.pose_free, prob.fix_beta)
+        dx, _, _ = solve_step([jt, *priors], len(free), model.n_vertices, free, False, damping=prob.s["damping"])
+        state = state.with_step(dx, None)
+    return state
+
+
+def _free_mask(model: BodyModel, zero_pose: bool, fix_beta: bool, root_only: bool = False) -> np.ndarray:
+    """(P,) bool of the optimised globals [pose | trans | beta]."""
+    npose = 3 * model.n_joints
+    free = np.ones(npose + 3 + model.n_betas, dtype=bool)
+    if zero_pose:
+        free[:npose + 3] = False
+    elif root_only:
+        free[3:npose] = False
+    if fix_beta:
+        free[npose + 3:] = False
+    return free
+
+
+def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, weights: dict | None = None,
+              init: FrameFit | None = None, template: np.ndarray | None = None, beta: np.ndarray | None = None,
+              fix_beta: bool = False, zero_pose: bool = False, joints: np.ndarray | None = None,
+              settings: dict | None = None, seed: int = 0) -> FrameFit:
+    """Fit the body model to one scan (metres).
+
+    labels (P,) int per scan point (0 skin, else a garment; None = all skin);
+    weights {skin, outside, fit, cpl, prior} (None = BUFF spec); init a previous
+    FrameFit (warm start of pose, trans, beta and T_Est); template (N, 3) initial
+    T_Est (e.g. T_Fu); beta (B,) initial shape, kept with fix_beta; zero_pose
+    solves T_Est and beta on a canonical (unposed) scan with no pose and no
+    translation; joints (J, 3) given landmarks for the pose initialisation (NaN
+    = unknown); settings the spec's `solver:` mapping (None = BUFF spec).
+    """
+    t_start = time.perf_counter()
+    s = default_settings() if settings is None else settings
+    w = dict(default_weights() if weights is None else weights)
+    if scan.n_points == 0:
+        raise UnderclothError(f"{scan.path or 'scan'}: no points to fit; check the scan file")
+    labels = np.zeros(scan.n_points, dtype=np.int64) if labels is None else np.asarray(labels).reshape(-1)
+    if labels.shape[0] != scan.n_points:
+        raise UnderclothError(f"{scan.path or 'scan'}: {labels.shape[0]} labels for {scan.n_points} points; "
+                              "give one label per scan point")
+    from toolkit.geometry import PointIndex
+
+    rng = np.random.default_rng(seed)
+    unit = float(s["length_unit_m"])
+    is_skin = labels == 0
+    skin_idx = np.flatnonzero(is_skin)
+    rng.shuffle(skin_idx)
+    skin_idx = skin_idx[: int(s["max_skin_points"])]
+    pose_free = np.ones(model.n_joints, dtype=bool)
+    pose_free[0] = False
+    if zero_pose:
+        pose_free[:] = False
+    prob = _Problem(model=model, s=s, w=w, unit=unit, skin_points=scan.points[skin_idx],
+                    scan_points=scan.points, scan_normals=scan.normals, scan_is_skin=is_skin,
+                    any_skin=bool(is_skin.any()), any_cloth=bool((~is_skin).any()),
+                    index=PointIndex(scan.points), geodesic=_geodesic(model) if is_skin.any() else None,
+                    K=_coupling(model, s, w["cpl"], unit), pose_sigma=_pose_sigma(model, s), pose_free=pose_free,
+                    free=_free_mask(model, zero_pose, fix_beta), fix_beta=fix_beta)
+    timings = {"setup": time.perf_counter() - t_start}
+    sig = [float(x) for x in s["sigma_m"]]
+    iters = 0
+
+    t0 = time.perf_counter()
+    b0 = np.zeros(model.n_betas) if beta is None else np.asarray(beta, dtype=np.float64).reshape(model.n_betas)
+    if init is not None:
+        state = T.BodyState(np.asarray(init.pose, dtype=np.float64).reshape(model.n_joints, 3).copy(),
+                            np.asarray(init.trans, dtype=np.float64).copy(),
+                            b0.copy() if beta is not None else np.asarray(init.beta, dtype=np.float64).copy(),
+                            np.zeros((model.n_vertices, 3)))
+        state.D = np.asarray(init.T_Est, dtype=np.float64) - model.rest_shape(state.beta)
+    else:
+        state = T.BodyState(np.zeros((model.n_joints, 3)), np.zeros(3), b0, np.zeros((model.n_vertices, 3)))
+        if zero_pose:
+            pass
+        elif joints is not None:
+            state = _init_from_joints(prob, state, np.asarray(joints, dtype=np.float64).reshape(model.n_joints, 3))
+        else:
+            best = None
+            root_free = _free_mask(model, zero_pose, fix_beta, root_only=True)
+            for cand in _auto_candidates(model, scan.points, b0):
+                c_state, c_energy, _, n_it = _iterate(prob, cand, s["iterations_flip"], sig[:1], False, root_free,
+                                                      n_skin=int(s["flip_skin_points"]))
+                iters += n_it
+                if best is None or c_energy < best[1]:
+                    best = (c_state, c_energy)
+            state = best[0]
+    if template is not None:
+        state.D = np.asarray(template, dtype=np.float64) - model.rest_shape(state.beta)
+    timings["init"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if not zero_pose and init is None:
+        state, _, _, n_it = _iterate(prob, state, s["iterations_root"], sig[:1], False,
+                                     _free_mask(model, zero_pose, fix_beta, root_only=True))
+        iters += n_it
+    state, _, _, n_it = _iterate(prob, state, s["iterations_globals"], sig if init is None else sig[-1:], False,
+                                 prob.free)
+    iters += n_it
+    timings["globals"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, energy, terms, n_it = _iterate(prob, state, s["iterations_free"], sig[-1:], True, prob.free)
+    iters += n_it
+    timings["free_form"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    from toolkit.body.lbs import pose_body
+
+    T_est = state.template(model)
+    posed = pose_body(model, state.pose, state.trans, state.beta, T_est)
+    return FrameFit(pose=state.pose, trans=state.trans, beta=state.beta, T_Est=T_est, vertices=posed.vertices,
+                    faces=model.f.copy(), energies=_energies(terms), iterations=iters, timings=timings)

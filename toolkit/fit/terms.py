@@ -1,0 +1,217 @@
+"""Energy terms of the single-frame objective, each as residuals plus an analytic Jacobian.
+
+Parametrisation: globals x = [pose 3 J | translation 3 | beta B] and a per-vertex
+displacement D (N, 3) with T_Est = T(beta) + D, so M(beta, 0) = T(beta) and the
+coupling term acts on D alone (a bijective change of variables of the paper's
+(T_Est, beta): same minimiser).
+
+Every term returns a `TermLin`: residuals r with everything folded in (the
+term's weight lambda, the normalisation 1 / count, the length unit, robust IRLS
+weights), so that its linearised energy is sum(r ** 2); `Jg` (M, P) dense =
+dr/dx, `JD` (M, 3 N) sparse = dr/dD (column 3 n + a), and `C0` (N, N) sparse
+with JD^T JD <= C0 (x) I_3: the per-coordinate bound the solver factorises
+once for x, y and z. `energy` is the term's true (robust) value at the state.
+Lengths are metres; residuals are divided by `unit` (metres per unit length).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from toolkit.body.jacobians import BodyJacobian, body_jacobian
+from toolkit.body.model import BodyModel
+
+
+@dataclass
+class TermLin:
+    """One linearised term: r (M,), Jg (M, P) or None, JD csr (M, 3 N) or None, C0 csr (N, N) or None,
+    energy (float, weighted true value), name."""
+
+    name: str
+    r: np.ndarray
+    Jg: np.ndarray | None
+    JD: sp.csr_matrix | None
+    C0: sp.csr_matrix | None
+    energy: float
+
+
+@dataclass
+class BodyState:
+    """Unknowns of a frame: pose (J, 3), trans (3,), beta (B,), displacement D (N, 3) of T_Est from T(beta)."""
+
+    pose: np.ndarray
+    trans: np.ndarray
+    beta: np.ndarray
+    D: np.ndarray
+
+    def copy(self) -> "BodyState":
+        return BodyState(self.pose.copy(), self.trans.copy(), self.beta.copy(), self.D.copy())
+
+    def globals_vector(self) -> np.ndarray:
+        """x = [pose | trans | beta] (P,)."""
+        return np.concatenate([self.pose.ravel(), self.trans, self.beta])
+
+    def with_step(self, dx: np.ndarray, dD: np.ndarray | None) -> "BodyState":
+        """The state moved by dx (P,) on the globals and dD (N, 3) on the displacement."""
+        npose = self.pose.size
+        return BodyState(self.pose + dx[:npose].reshape(self.pose.shape), self.trans + dx[npose:npose + 3],
+                         self.beta + dx[npose + 3:], self.D if dD is None else self.D + dD)
+
+    def template(self, model: BodyModel) -> np.ndarray:
+        """T_Est = T(beta) + D (N, 3)."""
+        return model.rest_shape(self.beta) + self.D
+
+    def linearise(self, model: BodyModel) -> BodyJacobian:
+        """Posed vertices of T_Est and their Jacobians (beta columns include the rest shape's shift)."""
+        return body_jacobian(model, self.pose, self.trans, self.beta, self.template(model), beta_moves_template=True)
+
+
+def geman_mcclure(e: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled Geman-McClure rho(e) = sigma^2 e^2 / (sigma^2 + e^2) (~ e^2 near 0) and its IRLS weight rho'(e) / 2e."""
+    s2 = sigma * sigma
+    d = s2 + e * e
+    return s2 * e * e / d, (s2 / d) ** 2
+
+
+def _vertex_rows_to_jacobians(body: BodyJacobian, coef: np.ndarray, vert: np.ndarray, normal: np.ndarray):
+    """Jacobians of residuals r_m = sum_k coef[m, k] normal[m] . v[vert[m, k]] (M, K): Jg (M, P), JD csr (M, 3 N)."""
+    m, k = vert.shape
+    n = body.d_template.shape[0]
+    rows = np.repeat(np.arange(m), 3 * k)
+    cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
+    vals = (coef[:, :, None] * normal[:, None, :]).reshape(-1)
+    M = sp.csr_matrix((vals, (rows, cols)), shape=(m, 3 * n))
+    Jg = M @ body.d_globals.reshape(3 * n, -1)
+    jd = np.einsum("mka,mkab->mkb", coef[:, :, None] * normal[:, None, :], body.d_template[vert]).reshape(-1)
+    JD = sp.csr_matrix((jd, (rows, cols)), shape=(m, 3 * n))
+    return Jg, JD
+
+
+def _diag_bound(coef: np.ndarray, vert: np.ndarray, n: int) -> sp.csr_matrix:
+    """C0 = diag(sum_m |coef_mi| sum_k |coef_mk|): bounds JD^T JD since every blended rotation has norm <= 1."""
+    a = np.abs(coef)
+    d = np.bincount(vert.ravel(), weights=(a * a.sum(1, keepdims=True)).ravel(), minlength=n)
+    return sp.diags(d, format="csr")
+
+
+def skin_residuals(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, face: np.ndarray,
+                   bary: np.ndarray, normal: np.ndarray, sqrt_w: np.ndarray, energy: float = 0.0) -> TermLin:
+    """Point-to-plane residuals of scan points (S, 3) to their closest body faces (S,), frozen
+    barycentrics (S, 3) and normals (S, 3): r_s = sqrt_w_s n_s . (p_s - sum_k bary_sk v_k)."""
+    vert = faces[face]
+    v = body.vertices
+    c = np.einsum("sk,skc->sc", bary, v[vert])
+    r = sqrt_w * np.einsum("sc,sc->s", normal, points - c)
+    coef = -sqrt_w[:, None] * bary
+    Jg, JD = _vertex_rows_to_jacobians(body, coef, vert, normal)
+    return TermLin("skin", r, Jg, JD, _diag_bound(coef, vert, len(v)), energy)
+
+
+def skin_term(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, weight: float, sigma: float,
+              unit: float) -> TermLin:
+    """E_skin: lambda / S sum_s rho(dist(p_s, body surface)) over skin scan points (S, 3), Geman-McClure
+    (sigma metres), point-to-surface via the closest point, linearised by IRLS on its tangent plane."""
+    from toolkit.geometry import MeshQuery
+
+    cl = MeshQuery(body.vertices, faces).closest(points)
+    rho, w_irls = geman_mcclure(cl.dist / unit, sigma / unit)
+    scale = weight / max(len(points), 1)
+    energy = scale * float(rho.sum())
+    sqrt_w = np.sqrt(scale * w_irls) / unit
+    return skin_residuals(body, faces, points, cl.face, cl.bary, cl.normal, sqrt_w, energy)
+
+
+def skin_reverse_term(body: BodyJacobian, idx: np.ndarray, targets: np.ndarray, normals: np.ndarray,
+                      weight: float, sigma: float, unit: float) -> TermLin:
+    """Body vertices idx (M,) whose closest scan point is skin, to that point's tangent plane (targets,
+    normals (N, 3) per body vertex), Geman-McClure, lambda / N: the reverse direction of E_skin, which
+    pulls body parts that no scan point reaches (used by the globals stage to widen convergence)."""
+    n = body.vertices.shape[0]
+    d = np.einsum("ic,ic->i", normals[idx], body.vertices[idx] - targets[idx]) / unit
+    rho, w_irls = geman_mcclure(d, sigma / unit)
+    scale = weight / n
+    return vertex_plane_residuals(body, "skin_reverse", idx, targets[idx], normals[idx],
+                                  np.sqrt(scale * w_irls) / unit, scale * float(rho.sum()))
+
+
+def vertex_plane_residuals(body: BodyJacobian, name: str, idx: np.ndarray, targets: np.ndarray,
+                           normals: np.ndarray, sqrt_w: np.ndarray, energy: float = 0.0) -> TermLin:
+    """Residuals r_i = sqrt_w_i n_i . (v[idx_i] - q_i) of body vertices idx (M,) to the tangent planes of
+    scan points q (M, 3) with normals n (M, 3)."""
+    v = body.vertices[idx]
+    r = sqrt_w * np.einsum("ic,ic->i", normals, v - targets)
+    coef = sqrt_w[:, None]
+    vert = idx[:, None]
+    Jg, JD = _vertex_rows_to_jacobians(body, coef, vert, normals)
+    return TermLin(name, r, Jg, JD, _diag_bound(coef, vert, body.vertices.shape[0]), energy)
+
+
+def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cloth: np.ndarray,
+                fit_w: np.ndarray, w_outside: float, w_fit: float, unit: float) -> tuple[TermLin, TermLin]:
+    """E_outside and E_fit over body vertices whose closest scan point (targets (N, 3), normals (N, 3))
+    is cloth (N,) bool: outside (normal side) vertices get w_outside / N d^2, inside ones
+    w_fit / N fit_w (N,) d^2, d the distance to the scan's tangent plane."""
+    from toolkit.geometry import outside_mask
+
+    n = len(targets)
+    v = body.vertices
+    out = outside_mask(v, targets, normals)
+    d = np.einsum("ic,ic->i", normals, v - targets) / unit
+    terms = []
+    for name, sel, w in (("outside", cloth & out, np.full(n, w_outside)), ("fit", cloth & ~out, w_fit * fit_w)):
+        idx = np.flatnonzero(sel)
+        ww = w[idx] / n
+        energy = float((ww * d[idx] ** 2).sum())
+        terms.append(vertex_plane_residuals(body, name, idx, targets[idx], normals[idx], np.sqrt(ww) / unit, energy))
+    return terms[0], terms[1]
+
+
+def coupling_operator(n: int, edges: np.ndarray, edge_w: np.ndarray, vertex_w: np.ndarray) -> sp.csr_matrix:
+    """Scalar coupling operator K ((E + N), N): rows sqrt(edge_w_e) (D_i - D_j), then sqrt(vertex_w_i) D_i."""
+    e = len(edges)
+    rows = np.concatenate([np.arange(e), np.arange(e), e + np.arange(n)])
+    cols = np.concatenate([edges[:, 0], edges[:, 1], np.arange(n)])
+    se = np.sqrt(edge_w)
+    vals = np.concatenate([se, -se, np.sqrt(vertex_w)])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(e + n, n))
+
+
+def coupling_term(D: np.ndarray, K: sp.csr_matrix) -> TermLin:
+    """E_cpl on the displacement D (N, 3) = T_Est - M(beta, 0) with scalar operator K (from
+    coupling_operator, weights and normalisation folded in): residuals (K D) per coordinate."""
+    r = np.asarray(K @ D).reshape(-1)
+    JD = sp.kron(K, sp.eye(3), format="csr")
+    return TermLin("cpl", r, None, JD, (K.T @ K).tocsr(), float(r @ r))
+
+
+def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_free: np.ndarray,
+                fix_beta: bool) -> tuple[TermLin, TermLin]:
+    """E_prior: pose ~ N(0, pose_sigma (J, 3)) on the joints in pose_free (J,) bool (the root excluded by
+    the caller), lambda / count each; shape beta ~ N(0, I), lambda / B."""
+    npose, nb = state.pose.size, state.beta.size
+    P = npose + 3 + nb
+    sel = np.flatnonzero(np.repeat(pose_free, 3))
+    s = np.sqrt(weight / max(len(sel), 1))
+    rp = s * state.pose.ravel()[sel] / pose_sigma.ravel()[sel]
+    Jp = np.zeros((len(sel), P))
+    Jp[np.arange(len(sel)), sel] = s / pose_sigma.ravel()[sel]
+    sb = 0.0 if fix_beta else np.sqrt(weight / nb)
+    rb = sb * state.beta
+    Jb = np.zeros((nb, P))
+    Jb[:, npose + 3:] = sb * np.eye(nb)
+    return (TermLin("pose_prior", rp, Jp, None, None, float(rp @ rp)),
+            TermLin("shape_prior", rb, Jb, None, None, float(rb @ rb)))
+
+
+def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: np.ndarray, unit: float) -> TermLin:
+    """Given 3-D joints (J, 3) (valid (J,) bool) against the joints regressed from the posed vertices,
+    mean over the valid joints: for pose initialisation from landmarks (globals only)."""
+    n = body.vertices.shape[0]
+    Jr = J_regressor[valid]
+    s = np.sqrt(1.0 / max(valid.sum(), 1)) / unit
+    r = s * (np.asarray(Jr @ body.vertices) - joints[valid]).reshape(-1)
+    Jg = s * np.asarray(Jr @ body.d_globals.reshape(n, -1)).reshape(-1, body.d_globals.shape[2])
+    return TermLin("joints", r, Jg, None, None, float(r @ r))
