@@ -301,24 +301,37 @@ def project_betas(shapedirs: np.ndarray, mean: np.ndarray, verts: np.ndarray) ->
     return np.linalg.lstsq(D, (verts - mean).reshape(verts.shape[0], -1).T, rcond=None)[0].T
 
 
-def fit_regressor(verts: np.ndarray, joints: np.ndarray, radius_factor: float = 3.0, max_candidates: int = 800,
-                  smooth: float = 1e-6) -> sp.csr_matrix:
-    """Joint regressor (J, M) fitted to joints (S, J, 3) of rest meshes verts (S, M, 3).
+def regressor_candidates(mean: np.ndarray, joints: np.ndarray, parts: np.ndarray, parents: np.ndarray,
+                         half_width: float = 0.03, radius_factor: float = 3.0,
+                         max_ball: int = 800) -> list[np.ndarray]:
+    """Per joint, the vertex indices a regressor may use: the ring where the plane through the
+    joint across its bone (to its children, or from its parent for leaves) cuts the mean mesh
+    (mean (M, 3)) within half_width, restricted to the parts (M,) of the joint, its parent and
+    children, plus the vertices within radius_factor times the joint's distance to the surface."""
+    tree = cKDTree(mean)
+    dmin, _ = tree.query(joints)
+    out = []
+    for j in range(joints.shape[0]):
+        kids = np.flatnonzero(parents == j)
+        axis = joints[kids].mean(0) - joints[j] if kids.size else joints[j] - joints[parents[j]]
+        axis /= np.linalg.norm(axis)
+        near = np.concatenate([[j], kids, [parents[j]] if parents[j] >= 0 else []]).astype(np.int64)
+        ring = np.flatnonzero(np.isin(parts, near) & (np.abs((mean - joints[j]) @ axis) < half_width))
+        dist, ball = tree.query(joints[j], k=min(max_ball, mean.shape[0]),
+                                distance_upper_bound=max(radius_factor * dmin[j], 0.02))
+        out.append(np.union1d(ring, ball[np.isfinite(dist)]))
+    return out
 
-    Per joint, non-negative weights summing to one over the ring of vertices within
-    radius_factor times the joint's distance to the mean surface (at least 2 cm, at most
-    max_candidates nearest); `smooth` is a small ridge that spreads the weights."""
+
+def fit_regressor(verts: np.ndarray, joints: np.ndarray, candidates: list[np.ndarray],
+                  smooth: float = 1e-6) -> sp.csr_matrix:
+    """Joint regressor (J, M) fitted to joints (S, J, 3) of rest meshes verts (S, M, 3): per joint,
+    non-negative weights summing to one over its candidate vertices; `smooth` is a small ridge
+    that spreads the weights."""
     S, M, _ = verts.shape
-    J = joints.shape[1]
-    tree = cKDTree(verts.mean(0))
-    centres = joints.mean(0)
-    dmin, _ = tree.query(centres)
     scale = np.sqrt(3 * S)
     rows, cols, vals = [], [], []
-    for j in range(J):
-        dist, cand = tree.query(centres[j], k=min(max_candidates, M),
-                                distance_upper_bound=max(radius_factor * dmin[j], 0.02))
-        cand = cand[np.isfinite(dist)]
+    for j, cand in enumerate(candidates):
         k = cand.size
         A = verts[:, cand, :].transpose(0, 2, 1).reshape(3 * S, k)
         A_aug = np.vstack([A, 1e3 * scale * np.ones((1, k)), np.sqrt(smooth) * scale * np.eye(k)])
@@ -328,7 +341,8 @@ def fit_regressor(verts: np.ndarray, joints: np.ndarray, radius_factor: float = 
         rows.append(np.full(keep.sum(), j))
         cols.append(cand[keep])
         vals.append(w[keep] / w[keep].sum())
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(J, M))
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(len(candidates), M))
 
 
 def build_body_model(train: RestStates, topology: Topology, weights: np.ndarray, gender: str,
@@ -336,7 +350,10 @@ def build_body_model(train: RestStates, topology: Topology, weights: np.ndarray,
     """The SMPL-format model fitted to the training bodies; also returns the explained variance ratios."""
     verts = _transfer_all(topology.transfer, train.vertices) + offset
     mean, shapedirs, explained = shape_space(verts)
-    regressor = fit_regressor(verts, train.joints + offset)
+    joints = train.joints + offset
+    parents = np.array(SMPL_PARENTS)
+    candidates = regressor_candidates(mean, joints.mean(0), weights.argmax(1), parents)
+    regressor = fit_regressor(verts, joints, candidates)
     model = BodyModel(v_template=mean, f=topology.faces, shapedirs=shapedirs, J_regressor=regressor,
                       weights=weights, parents=np.array(SMPL_PARENTS), posedirs=None, gender=gender,
                       joint_names=SMPL_JOINT_NAMES, source=source, licence=LICENCE)
