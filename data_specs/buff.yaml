@@ -34,7 +34,8 @@ solver:
   skin_reverse: 1.0
   max_vertex_dist_m: 0.1
   max_skin_points: 20000
-  flip_skin_points: 3000
+  globals_skin_points: 5000
+  flip_skin_points: 1500
   cpl_vertex: 0.1
   cpl_part_factor: {head: 10, hands: 10, feet: 10}
   pose_prior_sigma: {default: 0.6}
@@ -42,13 +43,14 @@ solver:
   iterations_root: 2
   iterations_joints: 5
   iterations_globals: 8
-  iterations_free: 4
+  iterations_free: 3
   damping: 0.001
-  tolerance: 0.0001
+  tolerance: 0.001
 fusion: {sample_period_s: 0.3333333333333333}
 initialisation: {landmarks: false}
 eval:
   metric: gt_to_estimate
+  subject_order: ["00005", "00096", "00032", "00057", "03223", "00114"]
   bidirectional: true
   units_out: mm
   paper:

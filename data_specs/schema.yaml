@@ -63,6 +63,7 @@ keys:
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
       max_vertex_dist_m: {type: number, min: 0, required: true, doc: body vertices farther than this from the scan get no cloth term}
       max_skin_points: {type: int, min: 1, required: true, doc: skin scan points used by E_skin (random subset)}
+      globals_skin_points: {type: int, min: 1, required: true, doc: skin points used by the globals stage}
       flip_skin_points: {type: int, min: 1, required: true, doc: skin points used to test the front/back flip}
       cpl_vertex: {type: number, min: 0, required: true, doc: weight of the vertex part of E_cpl relative to its edge part}
       cpl_part_factor: {type: map, values: {type: number, min: 0}, required: true, doc: E_cpl multiplier per semantic body part}
@@ -92,6 +93,7 @@ keys:
       bidirectional: {type: bool, doc: also report the estimate-to-GT and symmetric mean}
       units_out: {type: str, enum: [mm, m], doc: units of reported errors}
       correspondence_sets: {type: int, min: 1, doc: marker-to-vertex correspondences computed in this many frames}
+      subject_order: {type: list, items: {type: str}, doc: subject columns of the results table in this order (others follow sorted)}
       landmark_thresholds_mm: {type: list, items: {type: number}, doc: x axis of the landmark accuracy curve}
       paper:
         type: map

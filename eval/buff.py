@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from eval.layout import MethodSource, frame_files, gt_sequence_dir, result_sequences, split_sequence
+from eval.layout import MethodSource, frame_files, result_sequences
 from eval.metrics import sequence_mean, surface_error, unposed_surface_error
+from toolkit.datasets import Dataset, split_sequence_name
 from toolkit.errors import UnderclothError
 from toolkit.scan import read_mesh
 
 log = logging.getLogger(__name__)
 
-UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
 DIRECTIONS = ("forward", "reverse", "symmetric")
 
 
@@ -60,11 +60,11 @@ class SequenceErrors:
 
     @property
     def garment(self) -> str:
-        return split_sequence(self.seq)[0]
+        return split_sequence_name(self.seq)[0]
 
     @property
     def action(self) -> str:
-        return split_sequence(self.seq)[1]
+        return split_sequence_name(self.seq)[1]
 
     @property
     def missing(self) -> list[int]:
@@ -121,34 +121,37 @@ class BuffResults:
                 "no_ground_truth": [list(p) for p in self.no_ground_truth]}
 
 
-def evaluate_buff(gt_root: str | Path, methods: list[MethodSource], units: str, progress: bool = True) -> BuffResults:
-    """Per-frame errors of every method on every sequence that has per-frame ground-truth bodies.
+def ground_truth_frames(ds: Dataset, subject: str, seq: str) -> dict[int, Path]:
+    """Frame number -> ground-truth body PLY of one sequence (empty when the dataset has none for it)."""
+    if not ds.has_ground_truth or not ds.sequence_dir(subject, seq).is_dir():
+        return {}
+    sequence = ds.sequence(subject, seq)
+    paths = {f: sequence.gt_body_path(f) for f in sequence.frames}
+    return {f: p for f, p in paths.items() if p is not None}
 
-    units: the dataset's units ('mm' or 'm'), used for results and ground truth alike.
+
+def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = True) -> BuffResults:
+    """Per-frame errors of every method on every result sequence that has per-frame ground-truth bodies in ds.
+
+    Results and ground truth are both read in the dataset's units.
     """
-    if units not in UNIT_SCALE:
-        raise UnderclothError(f"{gt_root}/dataset.json: units must be 'mm' or 'm', got {units!r}")
-    scale = UNIT_SCALE[units]
-    gt_root = Path(gt_root)
     jobs, no_gt = [], []
     for subject, seq in result_sequences(methods):
-        gt_frames = frame_files(gt_sequence_dir(gt_root, subject, seq), seq)
+        gt_frames = ground_truth_frames(ds, subject, seq)
         if not gt_frames:
             no_gt.append((subject, seq))
             continue
-        for m in methods:
-            if frame_files(m.folder_path(subject, seq), seq):
-                jobs.append((subject, seq, m, gt_frames))
+        jobs += [(subject, seq, m, gt_frames) for m in methods if frame_files(m.folder_path(subject, seq), seq)]
     if no_gt:
-        log.warning("no per-frame ground truth for %s", ", ".join(f"{s}/{q}" for s, q in no_gt))
-    total = sum(len(j[3]) for j in jobs)
+        log.info("no per-frame ground-truth bodies for %s", ", ".join(f"{s}/{q}" for s, q in no_gt))
     out = []
-    with tqdm(total=total, desc="BUFF errors", unit="frame", disable=not progress, leave=False) as bar:
+    with tqdm(total=sum(len(j[3]) for j in jobs), desc="BUFF errors", unit="frame", disable=not progress,
+              leave=False) as bar:
         for subject, seq, m, gt_frames in jobs:
             est_frames = frame_files(m.folder_path(subject, seq), seq)
             rec = SequenceErrors(subject, seq, m.name, list(gt_frames))
             for frame, gt_path in gt_frames.items():
-                posed, unposed = (evaluate_frame(gt_path, est_frames[frame], scale) if frame in est_frames
+                posed, unposed = (evaluate_frame(gt_path, est_frames[frame], ds.scale) if frame in est_frames
                                   else (None, None))
                 rec.posed.append(posed)
                 rec.unposed.append(unposed)

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from eval.buff import UNIT_SCALE, read_body
-from eval.layout import MethodSource, frame_files, gt_sequence_dir, result_sequences
+from eval.buff import read_body
+from eval.layout import MethodSource, frame_files, result_sequences
 from eval.metrics import MM_PER_M
+from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import PointIndex
 
@@ -97,21 +98,6 @@ class LandmarkErrors:
                 else float("nan"), "frame_mean": self.frame_mean().tolist()}
 
 
-def read_markers(path: Path, scale: float) -> tuple[np.ndarray, list[str]]:
-    """Marker positions (F, L, 3) in metres and names (L,) from a markers.npz in units of `scale` metres."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            pos = np.asarray(data["positions"], dtype=np.float64) * scale
-            names = [str(n) for n in data["names"]] if "names" in data else [f"m{i}" for i in range(pos.shape[1])]
-    except (OSError, KeyError, ValueError) as exc:
-        raise UnderclothError(f"{path}: cannot read marker positions ({exc}); it needs 'positions' (F, L, 3) "
-                              "and 'names' (L,)") from exc
-    if pos.ndim != 3 or pos.shape[2] != 3 or len(names) != pos.shape[1]:
-        raise UnderclothError(f"{path}: positions must be (F, L, 3) with one name per marker, got {pos.shape} "
-                              f"and {len(names)} names")
-    return pos, names
-
-
 def method_bodies(m: MethodSource, subject: str, seq: str, frames: list[int], scale: float) -> np.ndarray:
     """Body vertices (K, N, 3) in metres for the scan frames, NaN rows where the method has none; one topology required."""
     files = frame_files(m.folder_path(subject, seq), seq)
@@ -130,24 +116,21 @@ def method_bodies(m: MethodSource, subject: str, seq: str, frames: list[int], sc
     return out if out is not None else np.full((len(frames), 1, 3), np.nan)
 
 
-def evaluate_inria(root: str | Path, methods: list[MethodSource], units: str, n_sets: int = 10,
+def evaluate_inria(ds: Dataset, methods: list[MethodSource], n_sets: int = 10,
                    progress: bool = True) -> list[LandmarkErrors]:
-    """Landmark errors of every method on every result sequence that has ground-truth markers."""
-    root = Path(root)
-    scale = UNIT_SCALE[units]
+    """Landmark errors of every method on every result sequence that has ground-truth markers in ds."""
     out = []
-    pairs = [(s, q) for s, q in result_sequences(methods) if (gt_sequence_dir(root, s, q) / "markers.npz").is_file()]
+    pairs = [(s, q) for s, q in result_sequences(methods)
+             if ds.has_ground_truth and ds.sequence_dir(s, q).is_dir()
+             and (ds.ground_truth_dir(s, q) / "markers.npz").is_file()]
     for subject, seq in tqdm(pairs, desc="landmark errors", unit="seq", disable=not progress, leave=False):
-        markers, names = read_markers(gt_sequence_dir(root, subject, seq) / "markers.npz", scale)
-        frames = list(frame_files(root / "sequences" / subject / seq, seq))
-        if len(frames) != len(markers):
-            raise UnderclothError(f"{gt_sequence_dir(root, subject, seq) / 'markers.npz'}: {len(markers)} rows but "
-                                  f"{len(frames)} scan frames in {root / 'sequences' / subject / seq}; "
-                                  "markers need one row per scan frame in order")
+        sequence = ds.sequence(subject, seq)
+        markers = sequence.markers()
         for m in methods:
             if not frame_files(m.folder_path(subject, seq), seq):
                 continue
-            err, sets = landmark_errors(method_bodies(m, subject, seq, frames, scale), markers, n_sets)
-            out.append(LandmarkErrors(subject, seq, m.name, frames, names, err * MM_PER_M,
-                                      [frames[i] for i in sets]))
+            bodies = method_bodies(m, subject, seq, sequence.frames, ds.scale)
+            err, sets = landmark_errors(bodies, markers["positions"], n_sets)
+            out.append(LandmarkErrors(subject, seq, m.name, sequence.frames, list(markers["names"]),
+                                      err * MM_PER_M, [sequence.frames[i] for i in sets]))
     return out

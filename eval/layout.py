@@ -46,12 +46,6 @@ def frame_name(seq: str, frame: int, ext: str = "ply") -> str:
     return f"{seq}.{frame:0{FRAME_DIGITS}d}.{ext}"
 
 
-def split_sequence(seq: str) -> tuple[str, str]:
-    """(garment, action) of a `<garment>_<action>` folder name: the garment is the text before the first underscore."""
-    garment, _, action = seq.partition("_")
-    return garment, action or garment
-
-
 def frame_files(folder: Path, seq: str) -> dict[int, Path]:
     """Frame number -> PLY path of the `<seq>.<NNNNNN>.ply` files in folder (empty if none or no folder)."""
     if not folder.is_dir():
@@ -112,11 +106,6 @@ def parse_results_arg(arg: str) -> tuple[str | None, Path]:
     if sep and label and "/" not in label:
         return label, Path(path)
     return None, Path(arg)
-
-
-def gt_sequence_dir(root: Path, subject: str, seq: str) -> Path:
-    """`<root>/ground_truth/<subject>/<seq>`."""
-    return Path(root) / "ground_truth" / subject / seq
 
 
 def result_sequences(methods: list[MethodSource]) -> list[tuple[str, str]]:

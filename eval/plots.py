@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from eval.buff import SequenceErrors, Table  # noqa: E402
 from toolkit.io_atomic import atomic_path  # noqa: E402
@@ -42,6 +43,7 @@ def plot_frame_errors(records: list[SequenceErrors], path: str | Path, title: st
         ax.plot(r.frames, y, marker="o" if len(r.frames) < 30 else None, ms=3,
                 label=f"{r.method} ({r.mean(direction):.2f} mm)")
     ax.set_ylim(bottom=0)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     return _finish(fig, ax, path, "frame", "mean error (mm)", title)
 
 
@@ -61,6 +63,7 @@ def plot_landmark_frames(series: dict[str, tuple[list[int], np.ndarray]], path: 
     for name, (frames, err) in series.items():
         ax.plot(frames, err, label=f"{name} ({np.nanmean(err):.1f} mm)" if np.isfinite(err).any() else name)
     ax.set_ylim(bottom=0)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     return _finish(fig, ax, path, "frame", "average landmark error (mm)", title)
 
 
@@ -85,6 +88,6 @@ def plot_table_bars(table: Table, path: str | Path, garment_names: dict[str, str
         ax.set_ylabel("mean error (mm)")
         ax.set_title(an.get(action, action.replace("_", " ")), fontsize=10)
         ax.grid(axis="y", alpha=0.3)
-    axes[0, 0].legend(fontsize=8, ncol=min(4, len(methods)))
+    axes[0, 0].legend(fontsize=8, ncol=min(4, len(methods)), loc="lower left", bbox_to_anchor=(0, 1.12))
     fig.tight_layout()
     return save_figure(fig, path)

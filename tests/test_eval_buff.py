@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from eval.buff import buff_table, evaluate_buff, table_csv, table_markdown
-from eval.layout import discover_methods, frame_name, parse_results_arg, select_methods, split_sequence
+from eval.layout import discover_methods, frame_name, parse_results_arg, select_methods
 from test_eval_metrics import sphere
+from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import vertex_normals
 from toolkit.scan import write_ply
@@ -31,7 +32,7 @@ def write_layout(tmp_path, offsets_mm=None, units="mm"):
     V, F = sphere(0.1, 30)
     N = vertex_normals(V, F)
     root, out = tmp_path / "data", tmp_path / "out"
-    (root).mkdir()
+    root.mkdir(parents=True)
     (root / "dataset.json").write_text(json.dumps({"kind": "buff", "units": units, "fps": 60,
                                                    "subjects": {s: {"gender": "female"} for s in SUBJECTS}}))
     for s in SUBJECTS:
@@ -46,9 +47,7 @@ def write_layout(tmp_path, offsets_mm=None, units="mm"):
     return root, out
 
 
-def test_split_sequence_and_results_arg():
-    assert split_sequence("shortlong_tilt_twist_left") == ("shortlong", "tilt_twist_left")
-    assert split_sequence("minimal") == ("minimal", "minimal")
+def test_results_arg():
     assert parse_results_arg("allcloth=/tmp/x")[0] == "allcloth"
     assert parse_results_arg("/tmp/a=b") == (None, parse_results_arg("/tmp/a=b")[1])
 
@@ -69,7 +68,7 @@ def test_discover_select_and_order(tmp_path):
 
 def test_table_shows_the_offsets(tmp_path):
     root, out = write_layout(tmp_path)
-    res = evaluate_buff(root, discover_methods(out), "mm", progress=False)
+    res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
     assert len(res.sequences) == len(SUBJECTS) * len(SEQS) * 2
     table = buff_table(res, subjects=list(SUBJECTS), garments=["shortlong", "shortshort"],
                        actions=["tilt_twist_left", "hips"])
@@ -92,7 +91,7 @@ def test_table_shows_the_offsets(tmp_path):
 
 def test_metre_units_give_the_same_numbers(tmp_path):
     root, out = write_layout(tmp_path, {"detailed": 3.0}, units="m")
-    res = evaluate_buff(root, discover_methods(out), "m", progress=False)
+    res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
     assert res.sequences[0].mean() == pytest.approx(3.0, abs=0.01)
     assert res.sequences[0].mean("symmetric") == pytest.approx(3.0, abs=0.01)
 
@@ -102,7 +101,7 @@ def test_missing_frames_and_sequences_without_ground_truth_are_reported(tmp_path
     (out / SUBJECTS[0] / SEQS[0] / "detailed" / frame_name(SEQS[0], FRAMES[1])).unlink()
     V, F = sphere(0.1, 10)
     write_ply(out / "00777" / "shortlong_hips" / "detailed" / frame_name("shortlong_hips", 1), V * 1000, F)
-    res = evaluate_buff(root, discover_methods(out), "mm", progress=False)
+    res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
     rec = next(r for r in res.sequences if (r.subject, r.seq) == (SUBJECTS[0], SEQS[0]))
     assert rec.missing == [FRAMES[1]]
     assert np.isnan(rec.frame_values()[1]) and rec.mean() == pytest.approx(2.0, abs=0.01)
@@ -120,7 +119,7 @@ def test_unposed_errors_from_vertex_transforms(tmp_path):
         T[:, :, :3] = np.eye(3)
         T[:, :, 3] = frame_offset(f)
         np.savez(folder / frame_name(SEQS[0], f, "npz"), vertex_transforms=T)
-    res = evaluate_buff(root, discover_methods(out), "mm", progress=False)
+    res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
     rec = next(r for r in res.sequences if (r.subject, r.seq) == (SUBJECTS[0], SEQS[0]))
     assert rec.mean(unposed=True) == pytest.approx(2.0, abs=0.01)
     other = next(r for r in res.sequences if (r.subject, r.seq) != (SUBJECTS[0], SEQS[0]))
@@ -132,4 +131,4 @@ def test_body_without_faces_is_a_clear_error(tmp_path):
     V, _ = sphere(0.1, 30)
     write_ply(out / SUBJECTS[0] / SEQS[0] / "detailed" / frame_name(SEQS[0], FRAMES[0]), V * 1000)
     with pytest.raises(UnderclothError, match="faces"):
-        evaluate_buff(root, discover_methods(out), "mm", progress=False)
+        evaluate_buff(Dataset(root), discover_methods(out), progress=False)

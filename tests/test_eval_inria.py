@@ -9,6 +9,7 @@ from eval.inria import correspondence_frames, cumulative_curve, evaluate_inria, 
 from eval.layout import discover_methods, frame_name
 from test_eval_metrics import toy_model
 from toolkit.body.lbs import pose_body
+from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import vertex_normals
 from toolkit.scan import write_ply
@@ -90,7 +91,7 @@ def write_inria(tmp_path, n_frames=12):
 
 def test_evaluate_inria_layout(tmp_path):
     root, out, _ = write_inria(tmp_path)
-    res = {r.method: r for r in evaluate_inria(root, discover_methods(out), "mm", n_sets=10, progress=False)}
+    res = {r.method: r for r in evaluate_inria(Dataset(root), discover_methods(out), n_sets=10, progress=False)}
     assert set(res) == {"naive", "detailed"}
     assert res["detailed"].mean() == pytest.approx(10.0, abs=1e-4)
     assert res["detailed"].frames[0] == 10 and len(res["detailed"].correspondence_frames) == 10
@@ -105,4 +106,4 @@ def test_topology_change_is_a_clear_error(tmp_path):
     F = model.f[np.all(model.f < len(V), axis=1)]
     write_ply(out / "s1" / seq / "detailed" / frame_name(seq, 12), V * 1000, F)
     with pytest.raises(UnderclothError, match="one topology"):
-        evaluate_inria(root, discover_methods(out), "mm", progress=False)
+        evaluate_inria(Dataset(root), discover_methods(out), progress=False)

@@ -23,6 +23,28 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_eval(sub):
+    p = sub.add_parser("eval", help="evaluate result folders against a dataset's ground truth and write a report",
+                       description="Evaluate every method folder (detailed, fusion, naive, visible_skin, or any folder "
+                                   "of per-frame PLY bodies) in the results and write a report folder.")
+    p.add_argument("results", nargs="+", metavar="[LABEL=]RESULTS",
+                   help="results folder(s) (<out> of `undercloth fit`); LABEL= names its methods LABEL/<method>")
+    p.add_argument("--gt", required=True, metavar="ROOT", help="dataset root holding dataset.json and ground_truth/")
+    p.add_argument("--out", metavar="DIR", help="report folder (default: <first results>/eval_report)")
+    p.add_argument("--methods", nargs="+", metavar="NAME",
+                   help="method names or shell patterns to evaluate, in row order (default: all found)")
+    p.add_argument("--no-heatmaps", action="store_true", help="skip the rendered heat maps")
+    p.set_defaults(func=_run_eval)
+
+
+def _run_eval(args) -> int:
+    from eval.report import run_eval
+
+    report = run_eval(args.results, args.gt, args.out, args.methods, heatmaps=not args.no_heatmaps)
+    print(f"report: {report / 'report.md'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

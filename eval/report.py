@@ -1,0 +1,272 @@
+"""`undercloth eval`: evaluate every method folder found in results folders against a dataset's ground truth and write a report.
+
+The report folder holds `report.md` (tables, plots, heat maps, timings per
+stage, machine and version info), `results.json` (every number), the BUFF
+table as Markdown and CSV, and `plots/` and `heatmaps/` PNGs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from eval import plots
+from eval.buff import BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, read_body, table_csv, table_markdown
+from eval.inria import LandmarkErrors, cumulative_curve, evaluate_inria
+from eval.layout import MethodSource, discover_methods, parse_results_arg, select_methods, sort_methods
+from eval.metrics import MM_PER_M, surface_error
+from toolkit.datasets import Dataset
+from toolkit.errors import UnderclothError
+from toolkit.io_atomic import atomic_path, write_json
+
+log = logging.getLogger(__name__)
+
+VERSIONED = ("undercloth", "numpy", "scipy", "open3d-cpu", "open3d", "matplotlib", "scikit-learn", "potpourri3d")
+
+
+@dataclass
+class Protocol:
+    """The data spec's table order and names and its landmark protocol (`eval:` section)."""
+
+    subjects: list[str] = field(default_factory=list)
+    garments: list[str] = field(default_factory=list)
+    actions: list[str] = field(default_factory=list)
+    garment_names: dict[str, str] = field(default_factory=dict)
+    correspondence_sets: int = 10
+    curve_max_mm: float | None = None
+    paper: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "Protocol":
+        """Read the order of subjects (`eval.subject_order`, else the spec's subjects), garments with their
+        descriptions, actions, the number of correspondence sets and the landmark curve's range."""
+        ev = spec.get("eval") or {}
+        garments = spec.get("garments") or {}
+        thresholds = ev.get("landmark_thresholds_mm") or []
+        return cls(subjects=[str(x) for x in ev.get("subject_order") or spec.get("subjects") or []],
+                   garments=list(garments), actions=list(spec.get("actions") or []),
+                   garment_names={k: str(v) for k, v in garments.items()},
+                   correspondence_sets=int(ev.get("correspondence_sets", 10)),
+                   curve_max_mm=float(max(thresholds)) if thresholds else None, paper=ev.get("paper") or {})
+
+    def paper_markdown(self) -> str:
+        """The published per-motion averages as a Markdown table ('' when the spec has none)."""
+        if not self.paper:
+            return ""
+        actions = list(dict.fromkeys(a for row in self.paper.values() for a in row))
+        lines = ["| published | " + " | ".join(a.replace("_", " ") for a in actions) + " |",
+                 "|---|" + "---:|" * len(actions)]
+        for method, row in self.paper.items():
+            lines.append(f"| {method.replace('_', ' ')} | "
+                         + " | ".join(f"{row[a]:.2f}" if a in row else "–" for a in actions) + " |")
+        return "\n".join(lines) + "\n"
+
+
+def machine_info() -> dict:
+    """Machine, Python and package versions, and the git commit of the code, for the report."""
+    versions = {}
+    for name in VERSIONED:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+                                capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": sys.version.split()[0], "versions": versions,
+            "commit": commit, "date": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) -> list[dict]:
+    """Per-stage timings (s) from each results folder's `run.json` per sequence: [{run, subject, sequence, timings}]."""
+    rows, seen = [], set()
+    for m in methods:
+        for subject, seq in sequences:
+            path = m.run_json(subject, seq)
+            if (m.out, subject, seq) in seen or not path.is_file():
+                continue
+            seen.add((m.out, subject, seq))
+            try:
+                timings = json.loads(path.read_text()).get("timings") or {}
+            except (OSError, json.JSONDecodeError) as exc:
+                raise UnderclothError(f"{path}: cannot read run.json ({exc}); re-run the sequence or delete the file")
+            rows.append({"run": m.label or m.out.name, "subject": subject, "sequence": seq,
+                         "timings": {k: float(v) for k, v in timings.items()}})
+    return rows
+
+
+def timings_markdown(rows: list[dict]) -> str:
+    """Timings per stage as a Markdown table (one row per run and sequence, a median row and a total column)."""
+    stages = list(dict.fromkeys(k for r in rows for k in r["timings"]))
+    lines = ["| run | subject | sequence | " + " | ".join(stages) + " | total |",
+             "|---|---|---|" + "---:|" * (len(stages) + 1)]
+    for r in rows:
+        t = r["timings"]
+        lines.append(f"| {r['run']} | {r['subject']} | {r['sequence']} | "
+                     + " | ".join(f"{t[s]:.1f}" if s in t else "–" for s in stages) + f" | {sum(t.values()):.1f} |")
+    med = [np.median([r["timings"][s] for r in rows if s in r["timings"]]) for s in stages]
+    total = np.median([sum(r["timings"].values()) for r in rows])
+    lines.append("| **median** | | | " + " | ".join(f"{v:.1f}" for v in med) + f" | {total:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def heatmap_frame(records: list[SequenceErrors]) -> int | None:
+    """The middle ground-truth frame that every method of one sequence has a body for, or None."""
+    common = [f for f in records[0].frames if all(f not in r.missing for r in records)]
+    return common[len(common) // 2] if common else None
+
+
+def render_heatmaps(ds: Dataset, methods: list[MethodSource], records: list[SequenceErrors], path: Path) -> Path | None:
+    """Figure 2 style PNG for one sequence: ground truth beside every method's body coloured by its error (mm)."""
+    from eval.render import HeatPanel, heatmap_figure
+
+    frame = heatmap_frame(records)
+    if frame is None:
+        return None
+    subject, seq = records[0].subject, records[0].seq
+    gt_V, gt_F = ds.sequence(subject, seq).gt_body(frame)
+    panels = [HeatPanel("ground truth", gt_V, gt_F, None)]
+    by_name = {m.name: m for m in methods}
+    for r in records:
+        V, F = read_body(by_name[r.method].frame_path(subject, seq, frame), ds.scale)
+        panels.append(HeatPanel(r.method, V, F, surface_error(gt_V, gt_F, V, F).est_to_gt * MM_PER_M))
+    return heatmap_figure(panels, path, title=f"{subject} {seq} frame {frame}")
+
+
+def _md_image(report_dir: Path, path: Path, alt: str) -> str:
+    return f"![{alt}]({path.relative_to(report_dir).as_posix()})"
+
+
+def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res: BuffResults,
+                 proto: Protocol, heatmaps: bool) -> tuple[list[str], dict]:
+    """Markdown lines and JSON tables of the BUFF part; writes the table files, plots and heat maps."""
+    order = dict(subjects=proto.subjects, garments=proto.garments, actions=proto.actions)
+    tables: dict[str, Table] = {d: buff_table(res, d, **order) for d in ("forward", "symmetric")}
+    unposed = any(u is not None for s in res.sequences for u in s.unposed)
+    if unposed:
+        tables["unposed"] = buff_table(res, "forward", unposed=True, **order)
+    md = {name: table_markdown(t, proto.garment_names) for name, t in tables.items()}
+    for name, t in tables.items():
+        with atomic_path(report_dir / f"buff_table_{name}.md") as tmp:
+            tmp.write_text(md[name])
+        with atomic_path(report_dir / f"buff_table_{name}.csv") as tmp:
+            tmp.write_text(table_csv(t))
+    lines = ["## BUFF: body surface error (mm)", "",
+             "Mean distance from each ground-truth vertex to the estimated surface in the same pose; "
+             "a sequence's number is the mean over its frames (supplementary Table 1 layout).", "",
+             md["forward"], ""]
+    if proto.paper:
+        lines += ["The paper's averages on the real BUFF data, for reference:", "", proto.paper_markdown(), ""]
+    lines += ["Symmetric (mean of ground truth to estimate and estimate to ground truth):", "",
+              md["symmetric"], ""]
+    if unposed:
+        lines += ["Unposed (both surfaces in the zero pose):", "", md["unposed"], ""]
+    bars = plots.plot_table_bars(tables["forward"], report_dir / "plots" / "buff_table.png", proto.garment_names)
+    lines += [_md_image(report_dir, bars, "BUFF table as bars"), ""]
+    groups: dict[tuple[str, str], list[SequenceErrors]] = {}
+    for s in res.sequences:
+        groups.setdefault((s.subject, s.seq), []).append(s)
+    lines += ["### Per sequence", ""]
+    for (subject, seq), recs in sorted(groups.items()):
+        p = plots.plot_frame_errors(recs, report_dir / "plots" / f"frames_{subject}_{seq}.png", f"{subject} {seq}")
+        lines += [f"#### {subject} {seq}", "", _md_image(report_dir, p, f"error per frame {subject} {seq}"), ""]
+        for r in recs:
+            if r.missing:
+                lines.append(f"- {r.method}: no body for {len(r.missing)} of {len(r.frames)} ground-truth frames")
+        if heatmaps:
+            h = render_heatmaps(ds, methods, recs, report_dir / "heatmaps" / f"{subject}_{seq}.png")
+            if h is not None:
+                lines += ["", _md_image(report_dir, h, f"heat maps {subject} {seq}")]
+        lines.append("")
+    if res.no_ground_truth:
+        lines += ["Sequences without per-frame ground truth (not evaluated): "
+                  + ", ".join(f"{s}/{q}" for s, q in res.no_ground_truth), ""]
+    return lines, {k: t.as_dict() for k, t in tables.items()}
+
+
+def inria_section(report_dir: Path, marks: list[LandmarkErrors], proto: Protocol) -> tuple[list[str], dict]:
+    """Markdown lines and JSON curves of the landmark part; writes the curve plots."""
+    methods = list(dict.fromkeys(m.method for m in marks))
+    pooled = {m: np.concatenate([r.errors.ravel() for r in marks if r.method == m]) for m in methods}
+    curves = {m: cumulative_curve(e, proto.curve_max_mm) for m, e in pooled.items()}
+    p = plots.plot_landmark_curves(curves, report_dir / "plots" / "landmark_curves.png", "all sequences")
+    lines = ["## INRIA: landmark error (mm)", "",
+             f"Marker-to-vertex error with correspondences found automatically in {proto.correspondence_sets} "
+             "frames per sequence and averaged over frames and correspondence sets.", "",
+             "| method | mean | median | 95th pct | measured |", "|---|---:|---:|---:|---:|"]
+    for m, e in pooled.items():
+        f = e[np.isfinite(e)]
+        lines.append(f"| {m} | {f.mean():.2f} | {np.median(f):.2f} | {np.percentile(f, 95):.2f} | {f.size} |"
+                     if f.size else f"| {m} | – | – | – | 0 |")
+    lines += ["", _md_image(report_dir, p, "landmark curves"), ""]
+    for subject, seq in sorted({(r.subject, r.seq) for r in marks}):
+        recs = [r for r in marks if (r.subject, r.seq) == (subject, seq)]
+        q = plots.plot_landmark_frames({r.method: (r.frames, r.frame_mean()) for r in recs},
+                                       report_dir / "plots" / f"landmarks_{subject}_{seq}.png", f"{subject} {seq}")
+        lines += [f"#### {subject} {seq}", "", _md_image(report_dir, q, f"landmark error per frame {subject} {seq}"), ""]
+    return lines, {m: {"d_mm": c[0], "share": c[1]} for m, c in curves.items()}
+
+
+def machine_markdown(info: dict) -> list[str]:
+    """Machine and version lines."""
+    vers = ", ".join(f"{k} {v}" for k, v in info["versions"].items())
+    return ["## Machine and versions", "",
+            f"- {info['platform']}, {info['processor']}, {info['cpu_count']} CPUs, Python {info['python']}",
+            f"- {vers}", f"- code commit {info['commit'] or 'unknown'}, evaluated {info['date']}", ""]
+
+
+def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = None,
+             method_patterns: list[str] | None = None, heatmaps: bool = True, progress: bool = True) -> Path:
+    """Evaluate every method folder in the results folders (`DIR` or `LABEL=DIR`) and write the report folder; returns it."""
+    ds = Dataset(gt_root)
+    proto = Protocol.from_spec(ds.spec)
+    found: list[MethodSource] = []
+    for arg in results:
+        label, path = parse_results_arg(arg)
+        found += discover_methods(path, label)
+    methods = select_methods(sort_methods(found), method_patterns)
+    if not methods:
+        raise UnderclothError(f"{', '.join(results)}: no method folders with per-frame bodies "
+                              "(<out>/<subject>/<garment>_<action>/<method>/<garment>_<action>.<NNNNNN>.ply)")
+    report_dir = Path(out) if out else parse_results_arg(results[0])[1] / "eval_report"
+    buff = evaluate_buff(ds, methods, progress)
+    marks = evaluate_inria(ds, methods, proto.correspondence_sets, progress)
+    info = machine_info()
+    lines = [f"# Evaluation of {', '.join(m.name for m in methods)}", "",
+             f"Ground truth: `{gt_root}` ({ds.kind}, {ds.units}); results: "
+             + ", ".join(f"`{r}`" for r in results), ""]
+    doc = {"ground_truth": str(gt_root), "kind": ds.kind, "units": ds.units, "results": results,
+           "methods": [m.name for m in methods], "machine": info}
+    if buff.sequences:
+        blines, doc["buff_tables"] = buff_section(report_dir, ds, methods, buff, proto, heatmaps)
+        lines += blines
+    doc["buff"] = buff.as_dict()
+    if marks:
+        ilines, doc["landmark_curves"] = inria_section(report_dir, marks, proto)
+        lines += ilines
+    doc["landmarks"] = [m.as_dict() for m in marks]
+    if not buff.sequences and not marks:
+        lines += ["No result sequence had per-frame ground-truth bodies or markers: nothing was measured.", ""]
+    seqs = sorted({(s.subject, s.seq) for s in buff.sequences} | {(m.subject, m.seq) for m in marks})
+    timings = read_timings(methods, seqs)
+    doc["timings"] = timings
+    if timings:
+        lines += ["## Timings per stage (s)", "", timings_markdown(timings)]
+    lines += machine_markdown(info)
+    write_json(report_dir / "results.json", doc)
+    with atomic_path(report_dir / "report.md") as tmp:
+        tmp.write_text("\n".join(lines))
+    return report_dir

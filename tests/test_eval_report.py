@@ -1,0 +1,63 @@
+"""`undercloth eval` end to end on small synthetic layouts: the report folder and its numbers."""
+
+import csv
+import json
+
+import pytest
+
+from test_eval_buff import FRAMES, SEQS, SUBJECTS, write_layout
+from test_eval_inria import write_inria
+from toolkit.cli import main
+
+
+def test_eval_buff_report(tmp_path, capsys):
+    root, out = write_layout(tmp_path, {"detailed": 2.0, "naive": 5.0})
+    _, allcloth = write_layout(tmp_path / "ac", {"detailed": 3.0})
+    for s in SUBJECTS:
+        (out / s / SEQS[0] / "run.json").write_text(json.dumps({"timings": {"segment": 1.5, "fit": 4.0}}))
+    rep = tmp_path / "report"
+    assert main(["eval", str(out), f"allcloth={allcloth}", "--gt", str(root), "--out", str(rep)]) == 0
+    assert str(rep / "report.md") in capsys.readouterr().out
+    md = (rep / "report.md").read_text()
+    rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in md.splitlines() if line.startswith("| ")}
+    for name, offset in (("detailed", 2.0), ("naive", 5.0), ("allcloth/detailed", 3.0)):
+        assert [float(v) for v in rows[name]] == pytest.approx([offset] * len(rows[name]), abs=0.015)
+    assert md.index("| naive |") < md.index("| allcloth/detailed |") < md.index("| detailed |")
+    assert "## Timings per stage (s)" in md and "| 1.5 | 4.0 | 5.5 |" in md
+    assert "## Machine and versions" in md
+    table = list(csv.DictReader((rep / "buff_table_forward.csv").open()))
+    assert {r["method"] for r in table} == {"naive", "allcloth/detailed", "detailed"}
+    doc = json.loads((rep / "results.json").read_text())
+    assert doc["methods"] == ["naive", "allcloth/detailed", "detailed"]
+    seq = next(s for s in doc["buff"]["sequences"] if s["method"] == "naive")
+    assert seq["summary"]["forward"]["mean"] == pytest.approx(5.0, abs=0.02)
+    assert len(seq["per_frame"]) == len(FRAMES)
+    assert len(doc["timings"]) == len(SUBJECTS)
+    heat = list((rep / "heatmaps").glob("*.png"))
+    assert len(heat) == len(SUBJECTS) * len(SEQS)
+    for image in md.split("](")[1:]:
+        assert (rep / image.split(")")[0]).is_file()
+
+
+def test_eval_method_filter_and_no_heatmaps(tmp_path):
+    root, out = write_layout(tmp_path, {"detailed": 2.0, "naive": 5.0})
+    rep = tmp_path / "report"
+    assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--methods", "detailed",
+                 "--no-heatmaps"]) == 0
+    doc = json.loads((rep / "results.json").read_text())
+    assert doc["methods"] == ["detailed"]
+    assert not (rep / "heatmaps").exists()
+    assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--methods", "nosuch"]) == 2
+
+
+def test_eval_inria_report(tmp_path):
+    root, out, _ = write_inria(tmp_path)
+    rep = tmp_path / "report"
+    assert main(["eval", str(out), "--gt", str(root), "--out", str(rep)]) == 0
+    md = (rep / "report.md").read_text()
+    assert "## INRIA: landmark error (mm)" in md and "## BUFF" not in md
+    assert "| detailed | 10.00 | 10.00 | 10.00 |" in md
+    assert (rep / "plots" / "landmark_curves.png").is_file()
+    doc = json.loads((rep / "results.json").read_text())
+    curve = doc["landmark_curves"]["detailed"]
+    assert curve["share"][-1] == 1.0
