@@ -2,10 +2,12 @@
 
     python -m eval.bench_geometry [--repeats 7] [--model neutral]
 
-Closest points: 100k queries against the ~7k-vertex body mesh, and 7k body
-vertices against a ~100k-vertex scan mesh. KD-trees: scipy cKDTree against
-Open3D's `NearestNeighborSearch` (what `PointIndex` uses) and `PointIndex` itself. Also vertex
-normals, the heat-method geodesic field and reading/cleaning a 100k-vertex PLY.
+Closest points: 100k queries within 5 cm of the ~7k-vertex body mesh, and the
+body vertices against a ~100k-vertex scan mesh. KD-trees over the 100k scan
+points, queried with 100k points within ~5 mm of them and with the body
+vertices: scipy cKDTree, Open3D's NearestNeighborSearch (what `PointIndex`
+uses) and `PointIndex` itself. Also vertex normals, the heat-method geodesic
+field and reading/cleaning a 100k-vertex PLY.
 """
 
 from __future__ import annotations
@@ -93,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     p32 = o3d.core.Tensor(P.astype(np.float32))
     nns = o3d.core.nns.NearestNeighborSearch(p32)
     nns.knn_index()
-    q32 = o3d.core.Tensor(q100k.astype(np.float32))
+    near = SV[rng.integers(0, len(SV), 100_000)] + rng.normal(scale=0.005, size=(100_000, 3))
+    q32 = o3d.core.Tensor(near.astype(np.float32))
 
     def o3d_build():
         n = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(P.astype(np.float32)))
@@ -103,12 +106,12 @@ def main(argv: list[str] | None = None) -> int:
         ("kd build, 100k points: scipy cKDTree", lambda: cKDTree(P)),
         ("kd build, 100k points: open3d nns", o3d_build),
         ("kd build, 100k points: PointIndex", lambda: PointIndex(P)),
-        ("kd k=1, 100k queries: scipy cKDTree", lambda: tree.query(q100k, workers=-1)),
+        ("kd k=1, 100k queries: scipy cKDTree", lambda: tree.query(near, workers=-1)),
         ("kd k=1, 100k queries: open3d nns", lambda: nns.knn_search(q32, 1)),
-        ("kd k=1, 100k queries: PointIndex", lambda: idx.nearest(q100k)),
-        ("kd k=8, 100k queries: scipy cKDTree", lambda: tree.query(q100k, k=8, workers=-1)),
+        ("kd k=1, 100k queries: PointIndex", lambda: idx.nearest(near)),
+        ("kd k=8, 100k queries: scipy cKDTree", lambda: tree.query(near, k=8, workers=-1)),
         ("kd k=8, 100k queries: open3d nns", lambda: nns.knn_search(q32, 8)),
-        ("kd k=8, 100k queries: PointIndex", lambda: idx.nearest(q100k, k=8)),
+        ("kd k=8, 100k queries: PointIndex", lambda: idx.nearest(near, k=8)),
         ("kd k=1, body vertices: scipy cKDTree", lambda: tree.query(V, workers=-1)),
         ("kd k=1, body vertices: PointIndex", lambda: idx.nearest(V)),
     ]
