@@ -45,6 +45,24 @@ def _run_eval(args) -> int:
     return 0
 
 
+def _add_model(sub):
+    p = sub.add_parser("model", help="inspect body models")
+    actions = p.add_subparsers(dest="action", required=True)
+    info = actions.add_parser("info", help="print a body model's sizes, gender, source and licence")
+    info.add_argument("model", nargs="?", default="neutral",
+                      help="female, male, neutral, test or a model file (.pkl SMPL, .npz); default neutral")
+    info.set_defaults(func=_run_model_info)
+
+
+def _run_model_info(args) -> int:
+    from toolkit.body.formats import model_summary
+    from toolkit.body.model import load_model
+
+    for key, value in model_summary(load_model(args.model)).items():
+        print(f"{key + ':':20s} {value}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

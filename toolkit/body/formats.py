@@ -168,3 +168,18 @@ def _from_arrays(data: dict, path: Path) -> BodyModel:
         source=_scalar_str(data, "source", str(path)), licence=_scalar_str(data, "licence"),
         path=str(path),
     )
+
+
+def model_summary(model: BodyModel) -> dict[str, str]:
+    """What `undercloth model info` prints: sizes, pose correctives, gender, source, licence."""
+    return {
+        "file": model.path,
+        "vertices": str(model.n_vertices),
+        "faces": str(model.f.shape[0]),
+        "joints": f"{model.n_joints} ({', '.join(model.joint_names)})",
+        "shape coefficients": str(model.n_betas),
+        "pose correctives": "yes" if model.posedirs is not None else "no",
+        "gender": model.gender,
+        "source": model.source or "unknown",
+        "licence": model.licence or "unknown (see the file's own terms)",
+    }
