@@ -88,6 +88,20 @@ def test_mesh_normals_outward_even_with_inverted_winding(tmp_path):
         assert (np.einsum("ij,ij->i", s.normals, s.points - centre) > 0).all()
 
 
+def test_open_fragment_normals_face_away_from_body(tmp_path):
+    V, F = person_mesh_mm()
+    y, z = np.meshgrid(np.linspace(850, 950, 6), np.linspace(-50, 50, 6), indexing="ij")
+    patch = np.column_stack([np.full(36, 450.0), y.ravel(), z.ravel()])
+    idx = np.arange(36).reshape(6, 6)
+    pf = np.vstack([np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:]], -1).reshape(-1, 3),
+                    np.stack([idx[:-1, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 3)]) + len(V)
+    for faces in (np.vstack([F, pf]), np.vstack([F, pf])[:, ::-1]):
+        write_ply(tmp_path / "frag.ply", np.vstack([V, patch]), faces)
+        s = read_scan(tmp_path / "frag.ply")
+        assert np.allclose(s.normals[len(V):], [1, 0, 0])
+        assert (np.einsum("ij,ij->i", s.normals[:len(V)], s.points[:len(V)] - [0, 0.9, 0]) > 0).all()
+
+
 def test_file_normals_used_and_oriented(tmp_path):
     from toolkit.geometry import vertex_normals
 

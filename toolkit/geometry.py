@@ -44,11 +44,14 @@ def face_normals(V: np.ndarray, F: np.ndarray, unit: bool = True) -> np.ndarray:
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
-def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (N, 3) of a triangle mesh; zero rows for vertices in no face."""
+def vertex_normals(V: np.ndarray, F: np.ndarray, area_normals: np.ndarray | None = None) -> np.ndarray:
+    """Area-weighted unit vertex normals (N, 3) of a triangle mesh; zero rows for vertices in no face.
+
+    area_normals (F, 3): the faces' area-scaled normals when already computed.
+    """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    fn = np.repeat(face_normals(V, F, unit=False), 3, axis=0)
+    fn = np.repeat(face_normals(V, F, unit=False) if area_normals is None else area_normals, 3, axis=0)
     idx = F.ravel()
     n = np.stack([np.bincount(idx, weights=fn[:, c], minlength=len(V)) for c in range(3)], axis=1)
     norm = np.linalg.norm(n, axis=1, keepdims=True)

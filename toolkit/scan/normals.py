@@ -22,24 +22,24 @@ def _tangential(points: np.ndarray, normals: np.ndarray, nb: np.ndarray) -> np.n
     return np.clip(1.0 - 4.0 * along ** 2, 0.0, 1.0) * (norm > 0)
 
 
-def orient_mesh_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Flip vertex normals (N, 3) per connected component so that each component encloses positive volume.
+def orient_mesh_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray,
+                        area_normals: np.ndarray | None = None) -> np.ndarray:
+    """Flip vertex normals (N, 3) per connected component so that each component's flux is positive.
 
-    The flux sum over faces of area * dot(face normal, face centre - component
-    centre), with face normals taken as the mean of the given vertex normals,
-    is 3x the enclosed volume for outward normals; holes barely change its sign.
+    The flux of a component is the sum over its faces of area * dot(face
+    normal, face centre - body centre), face normals being the mean of the
+    given vertex normals (or `area_normals` (F, 3), area-scaled, when given).
+    For a closed surface it is 3x the enclosed volume whatever the centre;
+    holes barely change its sign, and an open fragment (a detached hand)
+    faces away from the body's median point, which is the outward side.
     """
     n_comp, comp = mesh_components(F, len(V))
-    fn_area = np.linalg.norm(face_normals(V, F, unit=False), axis=1)
-    fn = _unit(normals[F].sum(axis=1)) * fn_area[:, None]
-    centre_f = V[F].mean(axis=1)
-    fcomp = comp[F[:, 0]]
-    finite = np.isfinite(V).all(axis=1)
-    counts = np.bincount(comp[finite], minlength=n_comp).astype(np.float64)
-    centre = np.stack([np.bincount(comp[finite], weights=V[finite, c], minlength=n_comp) for c in range(3)], 1)
-    centre /= np.maximum(counts, 1)[:, None]
-    flux = np.bincount(fcomp, weights=np.nan_to_num(np.einsum("ij,ij->i", fn, centre_f - centre[fcomp])),
-                       minlength=n_comp)
+    if area_normals is None:
+        fn_area = np.linalg.norm(face_normals(V, F, unit=False), axis=1)
+        area_normals = _unit(normals[F].sum(axis=1)) * fn_area[:, None]
+    centre = np.median(V[np.isfinite(V).all(axis=1)], axis=0)
+    flux_f = np.einsum("ij,ij->i", area_normals, V[F].mean(axis=1) - centre)
+    flux = np.bincount(comp[F[:, 0]], weights=np.nan_to_num(flux_f), minlength=n_comp)
     sign = np.where(flux < 0, -1.0, 1.0)
     return normals * sign[comp][:, None]
 
@@ -111,9 +111,11 @@ def scan_normals(points: np.ndarray, faces: np.ndarray | None, file_normals: np.
             n = -n
         return n
     if faces is not None and len(faces):
-        good = finite[faces].all(axis=1)
-        n = vertex_normals(np.where(finite[:, None], points, 0.0), faces[good])
-        n = orient_mesh_normals(np.where(finite[:, None], points, 0.0), faces[good], n)
+        V = np.where(finite[:, None], points, 0.0)
+        F = faces[finite[faces].all(axis=1)]
+        area_normals = face_normals(V, F, unit=False)
+        n = vertex_normals(V, F, area_normals)
+        n = orient_mesh_normals(V, F, n, area_normals)
         has = np.linalg.norm(n, axis=1) > 0
         missing = finite & ~has
         if missing.any() and has.any():
