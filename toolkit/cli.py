@@ -63,6 +63,122 @@ def _run_model_info(args) -> int:
     return 0
 
 
+def _add_segment(sub):
+    p = sub.add_parser("segment", help="label the scans of a sequence skin / garments from its registered templates",
+                       description="Fit the colour model on the first frame, solve the MRF on each registered "
+                                   "template and write labels/labels.<NNNNNN>.npy (one label per scan vertex: "
+                                   "0 skin, 1 upper, 2 lower, 3 further garments) and a labelled preview PNG.")
+    p.add_argument("sequence", help="sequence folder (<root>/sequences/<subject>/<garment>_<action>)")
+    p.add_argument("--fits", required=True, metavar="DIR",
+                   help="registration results: the sequence's folder holding registration/, or the results root")
+    p.add_argument("--out", metavar="DIR", help="write labels/ here (default: the sequence's results folder)")
+    p.add_argument("--all-cloth", action="store_true", help="ablation: label every point cloth")
+    p.add_argument("--no-prior", action="store_true", help="ablation: no semantic body prior")
+    p.add_argument("--model", help="body model the registration used (default: the subject's gender)")
+    p.set_defaults(func=_run_segment)
+
+
+def _run_segment(args) -> int:
+    from pathlib import Path
+
+    from toolkit.body.model import load_model
+    from toolkit.datasets import open_sequence
+    from toolkit.segment.sequence import segment_sequence
+
+    seq = open_sequence(args.sequence)
+    fits = Path(args.fits)
+    if not (fits / "registration").is_dir() and (fits / seq.subject / seq.name / "registration").is_dir():
+        fits = fits / seq.subject / seq.name
+    model = load_model(args.model or seq.dataset.model_name(seq.subject))
+    out = Path(args.out) if args.out else fits
+    summary = segment_sequence(seq, fits, out, model, seq.dataset.spec.get("segmentation", {}),
+                               all_cloth=args.all_cloth, use_prior=not args.no_prior)
+    print(f"labels: {out / 'labels'} ({len(summary['frames'])} frames)")
+    return 0
+
+
+def _add_fit(sub):
+    p = sub.add_parser("fit", help="fit the naked body under clothing for every frame of a sequence or dataset")
+    p.add_argument("path", help="a dataset root (with sequences/) or one sequence folder")
+    p.add_argument("--out", required=True, help="results folder (results layout of DATA-LAYOUT.md)")
+    p.add_argument("--subject", help="only this subject")
+    p.add_argument("--sequence", help="only this <garment>_<action> sequence")
+    p.add_argument("--frames", help="a:b:step over the sequence's frame list (python slice), e.g. 0:60:3")
+    p.add_argument("--all-cloth", action="store_true", help="ablation: label every scan point cloth")
+    p.add_argument("--model", help="female, male, neutral or a model file (default: the subject's gender)")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--scheduler", default="local",
+                   help="'local' (this machine) or the address of a Dask cluster, tcp://host:port")
+    p.add_argument("--chunk", type=int, help="frames per registration task (default: frames / workers)")
+    p.add_argument("--force", action="store_true", help="redo finished frames and stages")
+    p.add_argument("--strict", action="store_true", help="stop at an unreadable frame instead of skipping it")
+    p.set_defaults(func=_run_fit)
+
+
+def _run_fit(args) -> int:
+    from toolkit.pipeline import FitOptions, fit_path
+
+    opts = FitOptions(model=args.model, frames=args.frames, all_cloth=args.all_cloth, workers=args.workers,
+                      scheduler=args.scheduler, force=args.force, strict=args.strict, chunk=args.chunk)
+    for run in fit_path(args.path, args.out, opts, subject=args.subject, sequence=args.sequence):
+        t = run["timings"]
+        print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames in {t['total']:.1f} s "
+              f"(registration {t['registration']:.1f} s, fusion {t['fusion']:.1f} s, "
+              f"refinement {t['refinement']:.1f} s) -> {args.out}/{run['subject']}/{run['sequence']}")
+        for w in run["warnings"]:
+            print(f"  warning: {w}")
+    return 0
+
+
+def _add_synth(sub):
+    p = sub.add_parser("synth", help="generate synthetic clothed scan sequences with exact ground truth",
+                       description="Write a dataset in the project's layout (dataset.json, sequences/, "
+                                   "ground_truth/): BUFF-like (coloured, shortlong/shortshort, tilt_twist_left/"
+                                   "hips/shoulders_mill) or INRIA-like (no colour, wide/layered, walk/spin/knee, "
+                                   "markers, initial joints). Same seed, same bytes.")
+    p.add_argument("--out", required=True, metavar="DIR", help="dataset root to write (or to preview)")
+    p.add_argument("--kind", choices=["buff", "inria"], default="buff", help="dataset kind (default buff)")
+    p.add_argument("--subjects", type=int, default=1, help="number of subjects (genders alternate; default 1)")
+    p.add_argument("--garments", nargs="+", metavar="CODE",
+                   help="garment codes (buff: shortlong shortshort; inria: wide layered; default: the kind's)")
+    p.add_argument("--actions", nargs="+", metavar="NAME", help="actions (default: the kind's three)")
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--frames", type=int, help="frames per sequence")
+    length.add_argument("--seconds", type=float, default=2.0, help="sequence length in seconds (default 2)")
+    p.add_argument("--resolution", type=int, default=100_000, help="target scan vertices (default 100000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--skin-like", choices=["auto", "all", "none"], default="auto",
+                   help="upper garment coloured like skin (hard case): every third subject (auto), all, none")
+    p.add_argument("--noise-mm", type=float, default=1.0, help="scanner noise sigma along the normal (default 1 mm)")
+    p.add_argument("--preview", nargs="?", const="", metavar="PNG",
+                   help="also render one frame (scan, GT body, labels) to PNG (default <out>/preview.png)")
+    p.add_argument("--preview-only", action="store_true", help="render the preview of an existing dataset only")
+    p.add_argument("--frame", type=int, help="frame number to preview (default: the first)")
+    p.add_argument("--sequence", help="sequence folder name to preview (default: the first)")
+    p.set_defaults(func=_run_synth)
+
+
+def _run_synth(args) -> int:
+    from pathlib import Path
+
+    from toolkit.synth import SynthConfig, generate, preview_frame
+
+    out = Path(args.out)
+    if not args.preview_only:
+        cfg = SynthConfig(out=out, kind=args.kind, subjects=args.subjects, garments=args.garments,
+                          actions=args.actions, frames=args.frames, seconds=args.seconds,
+                          resolution=args.resolution, seed=args.seed, skin_like=args.skin_like,
+                          noise_mm=args.noise_mm)
+        for s in generate(cfg):
+            print(f"{s['subject']}/{s['sequence']}: {s['frames']} frames, {s['scan_vertices_mean']:.0f} scan "
+                  f"vertices on average ({s['scan_vertices_min']}-{s['scan_vertices_max']}), {s['seconds']:.1f} s")
+        print(f"dataset: {out / 'dataset.json'}")
+    if args.preview is not None or args.preview_only:
+        png = Path(args.preview) if args.preview else out / "preview.png"
+        print(f"preview: {preview_frame(out, png, sequence=args.sequence, frame=args.frame)}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

@@ -146,6 +146,11 @@ class Dataset:
         where = self.root if self.root is not None else self._standalone
         return f"Dataset({str(where)!r}, kind={self.kind!r})"
 
+    @property
+    def source(self) -> Path:
+        """The path this dataset was opened from (a root, or a standalone sequence folder)."""
+        return self._standalone if self._standalone is not None else self.root
+
     @cached_property
     def spec(self) -> dict:
         """The data spec of this dataset's kind (weights, protocol; see toolkit.specs)."""

@@ -49,7 +49,7 @@ def unpose_frame(points: np.ndarray, normals: np.ndarray, posed_vertices: np.nda
     _, idx = PointIndex(posed_vertices).nearest(points)
     T = vertex_transforms[idx]
     rest = unpose_points(points, T)
-    n = np.linalg.solve(T[:, :, :3], normals[:, :, None])[:, :, 0]
+    n = np.einsum("pba,pb->pa", T[:, :, :3], normals)  # normals map by the inverse transpose
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     return rest, n
 

@@ -1,0 +1,402 @@
+"""Fit one sequence: registration, segmentation, fusion scan, fusion mesh, detail refinement.
+
+Every stage writes its results under `<out>/<subject>/<garment>_<action>/` in
+the results layout (DATA-LAYOUT.md) through atomic writes, and skips what is
+already there unless `force`; frames are independent tasks (registration in
+chunks of consecutive frames, so each warm-starts from the previous one) that
+run here, in a process pool, or on a Dask cluster.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.errors import UnderclothError
+from toolkit.executor import chunks, run_tasks
+from toolkit.io_atomic import write_json, write_npy
+
+log = logging.getLogger(__name__)
+
+CLOTH = 1
+
+
+@dataclass
+class FitOptions:
+    """Settings of `undercloth fit`: model name or path (None = the subject's gender), frame
+    selection "a:b:step" over the sequence's frame list, the all-cloth ablation, workers,
+    Dask scheduler address, force re-running, strict (stop on an unreadable frame)."""
+
+    model: str | None = None
+    frames: str | None = None
+    all_cloth: bool = False
+    workers: int = 1
+    scheduler: str = "local"
+    force: bool = False
+    strict: bool = False
+    chunk: int | None = None
+    max_fusion_points: int = 200_000
+
+
+@dataclass(frozen=True)
+class SequenceRef:
+    """A picklable handle that reopens a sequence in a worker process: dataset path, subject, name."""
+
+    path: str
+    subject: str
+    name: str
+
+    def open(self):
+        from toolkit.datasets import Dataset
+
+        return Dataset(self.path).sequence(self.subject, self.name)
+
+
+@dataclass
+class StageLog:
+    """What a stage did: wall seconds, frames fitted and skipped (already done), warnings."""
+
+    seconds: float = 0.0
+    fitted: int = 0
+    reused: int = 0
+    warnings: list = field(default_factory=list)
+    energies: dict = field(default_factory=dict)
+    fit_seconds: list = field(default_factory=list)
+
+
+def select_frames(frames: list[int], spec: str | None) -> list[int]:
+    """Frames picked by a python-style slice "a:b:step" over the sorted frame list (None = all)."""
+    if not spec:
+        return list(frames)
+    try:
+        parts = [int(p) if p.strip() else None for p in spec.split(":")]
+        if len(parts) > 3:
+            raise ValueError
+        picked = list(frames)[slice(*parts)] if len(parts) > 1 else [list(frames)[parts[0]]]
+    except (ValueError, IndexError):
+        raise UnderclothError(f"--frames {spec!r}: expected a:b:step (positions in the frame list, "
+                              "e.g. 0:60:3)") from None
+    if not picked:
+        raise UnderclothError(f"--frames {spec!r} selects no frame of the {len(frames)} in the sequence")
+    return picked
+
+
+@lru_cache(maxsize=4)
+def _load_model(name: str):
+    from toolkit.body import load_model
+
+    return load_model(name)
+
+
+def _paths(out: Path, stage: str, stem: str, frame: int, ext: str) -> Path:
+    return out / stage / f"{stem}.{frame:06d}.{ext}"
+
+
+def _done(npz: Path) -> bool:
+    return npz.is_file() and npz.with_suffix(".ply").is_file()
+
+
+def _labels_path(out: Path, frame: int) -> Path:
+    return out / "labels" / f"labels.{frame:06d}.npy"
+
+
+def _summary(fit, frame: int, seconds: float) -> dict:
+    return {"frame": frame, "seconds": seconds, "energies": fit.energies, "iterations": fit.iterations}
+
+
+def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: str, force: bool,
+                   strict: bool) -> list[dict]:
+    """Stage 1 task: fit consecutive frames with every point skin (T_cloth^k, theta_k), warm-started."""
+    from toolkit.fit.frame import FrameFit, fit_frame
+
+    seq, out = ref.open(), Path(out)
+    model, spec = _load_model(model_name), seq.dataset.spec
+    joints = seq.init_joints()
+    results, prev = [], None
+    for frame in frames:
+        npz = _paths(out, "registration", seq.name, frame, "npz")
+        if _done(npz) and not force:
+            prev = FrameFit.load(npz)
+            results.append({"frame": frame, "reused": True})
+            continue
+        try:
+            scan = seq.load_scan(frame, clean=True)
+        except UnderclothError as exc:
+            if strict:
+                raise
+            log.warning("skipping frame %06d: %s", frame, exc)
+            results.append({"frame": frame, "skipped": str(exc)})
+            continue
+        t0 = time.perf_counter()
+        init_joints = None
+        if joints is not None and prev is None:
+            row = joints[seq.frame_index(frame)] * seq.dataset.scale
+            init_joints = row if np.isfinite(row).any() else None
+        fit = fit_frame(scan, model, labels=None, weights=spec["weights"], init=prev, joints=init_joints,
+                        settings=spec["solver"])
+        fit.save(npz, units=seq.units)
+        results.append(_summary(fit, frame, time.perf_counter() - t0))
+        prev = fit
+    return results
+
+
+def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
+                   force: bool) -> list[dict]:
+    """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template."""
+    from toolkit.fit.frame import FrameFit
+    from toolkit.geometry import mesh_edges
+    from toolkit.segment.appearance import load_appearance
+    from toolkit.segment.frame import segment_frame
+    from toolkit.segment.prior import semantic_prior
+
+    seq, out = ref.open(), Path(out)
+    model, spec = _load_model(model_name), seq.dataset.spec.get("segmentation", {})
+    app_path = out / "labels" / "appearance.npz"
+    appearance = None if all_cloth or not app_path.is_file() else load_appearance(app_path)
+    prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
+    results = []
+    for frame in frames:
+        path = _labels_path(out, frame)
+        reg = _paths(out, "registration", seq.name, frame, "npz")
+        if (path.is_file() and not force) or not reg.is_file():
+            continue
+        scan = seq.load_scan(frame)
+        if all_cloth:
+            labels = np.full(scan.n_points, CLOTH, np.int8)
+        else:
+            V = FrameFit.load(reg).vertices
+            labels = segment_frame(scan, V, model.f, appearance, prior, spec, edges=edges).point_labels
+        write_npy(path, labels.astype(np.int8))
+        results.append({"frame": frame, "skin_share": float(np.mean(labels == 0))})
+    return results
+
+
+def fit_appearance_model(seq, out: Path, model_name: str, frame: int) -> None:
+    """Fit the colour GMM on the first registered frame and save it under labels/ (skipped without colour)."""
+    from toolkit.body.parts import semantic_groups
+    from toolkit.fit.frame import FrameFit
+    from toolkit.segment.appearance import fit_appearance
+
+    path = out / "labels" / "appearance.npz"
+    if path.is_file():
+        return
+    scan = seq.load_scan(frame)
+    if scan.colors is None:
+        log.warning("%s: scans have no colour; every point is labelled cloth", seq.path)
+        return
+    model = _load_model(model_name)
+    V = FrameFit.load(_paths(out, "registration", seq.name, frame, "npz")).vertices
+    appearance = fit_appearance(scan, V, semantic_groups(model), seq.dataset.spec.get("segmentation", {}))
+    appearance.save(path)
+
+
+def frame_labels(out: Path, frame: int, scan) -> np.ndarray:
+    """Labels (P,) of a (cleaned) scan's points from the frame's labels file (file vertex order)."""
+    labels = np.load(_labels_path(out, frame))
+    return labels[scan.source_index].astype(np.int64)
+
+
+def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
+                 max_points: int, force: bool) -> dict:
+    """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it."""
+    from toolkit.body.lbs import pose_body
+    from toolkit.fit.frame import FrameFit, fit_frame
+    from toolkit.fusion import FusionScan, merge, unpose_frame
+    from toolkit.scan import Scan, write_ply
+
+    seq, out = ref.open(), Path(out)
+    model, spec = _load_model(model_name), seq.dataset.spec
+    fu_npz = out / "fusion" / "fusion_mesh.npz"
+    scale = 1.0 / seq.dataset.scale
+    if fu_npz.is_file() and not force:
+        return {"reused": True}
+    t0 = time.perf_counter()
+    parts = []
+    for frame in frames:
+        reg = FrameFit.load(_paths(out, "registration", seq.name, frame, "npz"))
+        scan = seq.load_scan(frame, clean=True)
+        posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
+        pts, nrm = unpose_frame(scan.points, scan.normals, posed.vertices, posed.vertex_transforms)
+        labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
+        parts.append(FusionScan(pts, nrm, labels, scan.colors, np.full(scan.n_points, frame)))
+    fused = merge(parts, max_points)
+    colors = None if fused.colors is None else np.clip(fused.colors * 255, 0, 255).astype(np.uint8)
+    write_ply(out / "fusion" / "fusion_scan.ply", fused.points * scale, colors=colors, normals=fused.normals)
+    write_npy(out / "fusion" / "fusion_scan_labels.npy", fused.labels.astype(np.int8))
+    t_scan = time.perf_counter() - t0
+    betas = np.mean([FrameFit.load(_paths(out, "registration", seq.name, f, "npz")).beta for f in frames], 0)
+    t0 = time.perf_counter()
+    canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
+                 path=str(out / "fusion" / "fusion_scan.ply"))
+    fu = fit_frame(canon, model, labels=fused.labels, weights=spec["weights"], beta=betas, zero_pose=True,
+                   settings=spec["solver"])
+    fu.save(fu_npz, units=seq.units)
+    return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
+            "fusion_mesh_seconds": time.perf_counter() - t0, "energies": fu.energies}
+
+
+def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
+                  use_fusion: bool, force: bool) -> list[dict]:
+    """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
+    shape without fusion) and theta_k, with the labels and l_skin x refine factor."""
+    from toolkit.body.lbs import pose_body
+    from toolkit.fit.frame import FrameFit, fit_frame
+    from toolkit.scan import write_ply
+
+    seq, out = ref.open(), Path(out)
+    model, spec = _load_model(model_name), seq.dataset.spec
+    weights = dict(spec["weights"])
+    weights["skin"] *= spec["refine"]["skin_factor"]
+    fu = FrameFit.load(out / "fusion" / "fusion_mesh.npz") if use_fusion else None
+    units_scale = 1.0 / seq.dataset.scale
+    results = []
+    for frame in frames:
+        npz = _paths(out, "detailed", seq.name, frame, "npz")
+        reg_path = _paths(out, "registration", seq.name, frame, "npz")
+        if (_done(npz) and not force) or not reg_path.is_file():
+            continue
+        reg = FrameFit.load(reg_path)
+        beta = fu.beta if fu is not None else reg.beta
+        template = fu.T_Est if fu is not None else model.rest_shape(reg.beta)
+        if fu is not None:
+            posed = pose_body(model, reg.pose, reg.trans, beta, template).vertices
+            write_ply(_paths(out, "fusion", seq.name, frame, "ply"), posed * units_scale, model.f)
+        scan = seq.load_scan(frame, clean=True)
+        labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
+        init = FrameFit(pose=reg.pose, trans=reg.trans, beta=beta, T_Est=template, vertices=reg.vertices,
+                        faces=reg.faces)
+        t0 = time.perf_counter()
+        fit = fit_frame(scan, model, labels=labels, weights=weights, init=init, template=template, beta=beta,
+                        fix_beta=True, settings=spec["solver"])
+        fit.save(npz, units=seq.units)
+        results.append(_summary(fit, frame, time.perf_counter() - t0))
+    return results
+
+
+def _versions() -> dict:
+    import numpy
+    import scipy
+
+    import toolkit
+
+    out = {"undercloth": toolkit.__version__, "python": platform.python_version(), "numpy": numpy.__version__,
+           "scipy": scipy.__version__, "platform": platform.platform()}
+    try:
+        import open3d
+
+        out["open3d"] = open3d.__version__
+    except ImportError:
+        pass
+    return out
+
+
+def _collect(stage: StageLog, results: list[dict]) -> None:
+    for r in results:
+        if r.get("reused"):
+            stage.reused += 1
+        elif "skipped" in r:
+            stage.warnings.append(f"frame {r['frame']:06d}: {r['skipped']}")
+        elif "energies" in r:
+            stage.fitted += 1
+            stage.fit_seconds.append(r["seconds"])
+            for k, v in r["energies"].items():
+                stage.energies.setdefault(k, []).append(v)
+    stage.energies = {k: float(np.mean(v)) for k, v in stage.energies.items()}
+
+
+def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
+    """Run the five stages on one sequence and write `run.json`; returns its content."""
+    out = Path(out_root) / seq.subject / seq.name
+    ref = SequenceRef(str(seq.dataset.source), seq.subject, seq.name)
+    model_name = options.model or seq.dataset.model_name(seq.subject)
+    _load_model(model_name)
+    frames = select_frames(seq.frames, options.frames)
+    spec = seq.dataset.spec
+    workers = max(1, options.workers)
+    size = options.chunk or (10 if options.scheduler not in ("local", None, "") else math.ceil(len(frames) / workers))
+    stages: dict[str, StageLog] = {}
+    kw = dict(workers=workers, scheduler=options.scheduler)
+    t_all = time.perf_counter()
+    log.info("%s/%s: %d frames, model %s, %s", seq.subject, seq.name, len(frames), model_name,
+             "all cloth" if options.all_cloth else "segmented")
+
+    st = stages["registration"] = StageLog()
+    t0 = time.perf_counter()
+    res = run_tasks(register_chunk, [(ref, c, str(out), model_name, options.force, options.strict)
+                                     for c in chunks(frames, size)], desc="registration", **kw)
+    _collect(st, [r for chunk in res for r in chunk])
+    st.seconds = time.perf_counter() - t0
+    done = [f for f in frames if _paths(out, "registration", seq.name, f, "npz").is_file()]
+    if not done:
+        raise UnderclothError(f"{seq.path}: no frame could be registered; see the warnings above")
+
+    st = stages["segmentation"] = StageLog()
+    t0 = time.perf_counter()
+    if not options.all_cloth:
+        fit_appearance_model(seq, out, model_name, done[0])
+    res = run_tasks(segment_frames, [(ref, c, str(out), model_name, options.all_cloth, options.force)
+                                     for c in chunks(done, math.ceil(len(done) / workers))],
+                    desc="segmentation", **kw)
+    st.fitted = sum(len(r) for r in res)
+    st.seconds = time.perf_counter() - t0
+
+    from toolkit.fusion import sample_frames
+
+    fusion_frames = sample_frames(done, seq.fps, spec["fusion"]["sample_period_s"])
+    use_fusion = len(done) > 1
+    st = stages["fusion"] = StageLog()
+    t0 = time.perf_counter()
+    if use_fusion:
+        info = run_tasks(build_fusion, [(ref, fusion_frames, str(out), model_name, options.all_cloth,
+                                         options.max_fusion_points, options.force)], desc="fusion", **kw)[0]
+        st.energies = info.get("energies", {})
+        st.fitted = 0 if info.get("reused") else 1
+    else:
+        st.warnings.append("one frame only: no fusion; the detailed body starts from the frame's registration")
+        log.warning("%s: one frame only, no fusion; refining from the frame's own registration", seq.path)
+    st.seconds = time.perf_counter() - t0
+
+    st = stages["refinement"] = StageLog()
+    t0 = time.perf_counter()
+    res = run_tasks(refine_frames, [(ref, c, str(out), model_name, options.all_cloth, use_fusion, options.force)
+                                    for c in chunks(done, math.ceil(len(done) / (workers * 2)) or 1)],
+                    desc="refinement", **kw)
+    _collect(st, [r for chunk in res for r in chunk])
+    st.seconds = time.perf_counter() - t0
+
+    run = {
+        "subject": seq.subject, "sequence": seq.name, "dataset": str(seq.dataset.source),
+        "kind": seq.kind, "units": seq.units, "fps": seq.fps, "model": model_name,
+        "settings": {**asdict(options), "weights": spec["weights"], "refine": spec["refine"],
+                     "fusion": spec["fusion"]},
+        "frames": frames, "registered": done, "fusion_frames": fusion_frames if use_fusion else [],
+        "versions": _versions(),
+        "timings": {k: v.seconds for k, v in stages.items()} | {"total": time.perf_counter() - t_all},
+        "per_frame_seconds": {k: float(np.median(v.fit_seconds)) for k, v in stages.items() if v.fit_seconds},
+        "energies": {k: v.energies for k, v in stages.items()},
+        "warnings": [w for v in stages.values() for w in v.warnings],
+        "reused": {k: v.reused for k, v in stages.items()},
+    }
+    write_json(out / "run.json", run)
+    return run
+
+
+def fit_path(path: str | Path, out: str | Path, options: FitOptions, subject: str | None = None,
+             sequence: str | None = None) -> list[dict]:
+    """`undercloth fit`: every selected sequence of a dataset root, or the one sequence folder given."""
+    from toolkit.datasets import Dataset
+
+    ds = Dataset(path)
+    seqs = ds.sequences(subject)
+    if sequence:
+        seqs = [s for s in seqs if s.name == sequence]
+    if not seqs:
+        raise UnderclothError(f"{path}: no sequence matches --subject {subject} --sequence {sequence}")
+    return [fit_sequence(s, out, options) for s in seqs]
