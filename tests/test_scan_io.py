@@ -99,6 +99,15 @@ def test_polygons_of_mixed_length_are_fanned(tmp_path, fmt):
     assert sorted(map(tuple, F)) == sorted([(0, 1, 2), (0, 2, 3), (1, 4, 2)])
 
 
+def test_two_index_faces_are_dropped(tmp_path):
+    path = tmp_path / "edges.ply"
+    path.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                     b"property float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
+                     b"0 0 0\n1 0 0\n0 1 0\n2 0 1\n2 1 2\n")
+    _, F = read_mesh(path, require_faces=False)
+    assert F.shape == (0, 3)
+
+
 def test_extra_element_after_faces(tmp_path):
     V, F = ellipsoid(6, 8)
     path = tmp_path / "e.ply"
@@ -165,6 +174,8 @@ def test_obj_slashes_negative_indices_quads_colours(tmp_path):
     (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
      b"element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n",
      "outside"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x\nproperty float y\n"
+     b"property float z\nend_header\n0 0 0 0\n", "twice"),
     (b"ply\nformat binary_middle_endian 1.0\nelement vertex 1\nproperty float x\nend_header\n", "format"),
     (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quaternion x\nend_header\n", "header line"),
 ])
@@ -217,3 +228,20 @@ def test_ascii_crlf_line_endings(tmp_path):
     path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n"))
     Vr, Fr = read_mesh(path)
     assert np.allclose(Vr, V) and np.array_equal(Fr, F)
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_any_truncation_is_a_clear_error(tmp_path, binary):
+    V, F = ellipsoid(4, 5)
+    path = tmp_path / "cut.ply"
+    write_ply(path, V, F, colors=np.zeros((len(V), 3)), binary=binary)
+    full = path.read_bytes()
+    body = full.index(b"end_header") + len(b"end_header\n")
+    for cut in list(range(0, body, 7)) + list(range(body, len(full) - 1, 5)):
+        path.write_bytes(full[:cut])
+        try:
+            Vr, Fr = read_mesh(path, require_faces=False)
+        except UnderclothError as err:
+            assert str(path) in str(err)
+        else:
+            assert not binary and len(Vr) == len(V) and len(Fr) == len(F)

@@ -105,6 +105,10 @@ def _check_elements(path, elements: list[PlyElement]) -> tuple[PlyElement, PlyEl
     for axis in "xyz":
         if axis not in names:
             _fail(path, f"PLY vertex element has no '{axis}' property")
+    for element in elements:
+        seen = [p.name for p in element.properties]
+        if len(set(seen)) != len(seen):
+            _fail(path, f"PLY element '{element.name}' declares a property twice")
     for p in vertex.properties:
         if p.count_type is not None:
             _fail(path, f"PLY vertex property '{p.name}' is a list; vertex properties must be scalars")
@@ -127,6 +131,8 @@ def _fan(polys: np.ndarray) -> np.ndarray:
     k = polys.shape[1]
     if k == 3:
         return polys
+    if k < 3:
+        return np.zeros((0, 3), dtype=polys.dtype)
     tri = [np.stack([polys[:, 0], polys[:, i], polys[:, i + 1]], axis=1) for i in range(1, k - 1)]
     return np.stack(tri, axis=1).reshape(-1, 3)
 
@@ -228,7 +234,7 @@ def _read_ascii(path, buf: bytes, body: int, elements: list[PlyElement]) -> dict
     row = 0
     data = {}
     for element in elements:
-        chunk = [ln for ln in lines[row:row + element.count]]
+        chunk = lines[row:row + element.count]
         row += element.count
         if len(chunk) < element.count or (chunk and not chunk[-1].strip()):
             _fail(path, f"the PLY file is truncated: element '{element.name}' has fewer than "
