@@ -112,6 +112,8 @@ def _add_fit(sub):
     p.add_argument("--chunk", type=int, help="frames per registration task (default: frames / workers)")
     p.add_argument("--force", action="store_true", help="redo finished frames and stages")
     p.add_argument("--strict", action="store_true", help="stop at an unreadable frame instead of skipping it")
+    p.add_argument("--baselines", nargs="*", choices=("naive", "visible_skin"), metavar="NAME",
+                   help="also write baseline bodies (naive, visible_skin; no name = both) beside detailed/")
     p.set_defaults(func=_run_fit)
 
 
@@ -127,6 +129,29 @@ def _run_fit(args) -> int:
               f"refinement {t['refinement']:.1f} s) -> {args.out}/{run['subject']}/{run['sequence']}")
         for w in run["warnings"]:
             print(f"  warning: {w}")
+    if args.baselines is not None:
+        from eval.baselines import BASELINES, run_baselines
+
+        run_baselines(args.out, tuple(args.baselines) or BASELINES, workers=args.workers,
+                      scheduler=args.scheduler, force=args.force)
+    return 0
+
+
+def _add_demo(sub):
+    p = sub.add_parser("demo", help="generate a synthetic sequence, fit it, evaluate it (the README's main job)")
+    p.add_argument("--out", default="out/demo", help="folder for data, results and report (default out/demo)")
+    p.add_argument("--seconds", type=float, default=1.0, help="length of the synthetic sequence (default 1 s)")
+    p.add_argument("--frames", default="0:60:3", help="frames to fit, a:b:step (default 0:60:3)")
+    p.add_argument("--resolution", type=int, default=100_000, help="scan vertices (default 100k)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.set_defaults(func=_run_demo)
+
+
+def _run_demo(args) -> int:
+    from eval.demo import run_demo
+
+    run_demo(args.out, seconds=args.seconds, frames=args.frames, resolution=args.resolution,
+             workers=args.workers)
     return 0
 
 

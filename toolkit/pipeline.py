@@ -89,21 +89,21 @@ def select_frames(frames: list[int], spec: str | None) -> list[int]:
 
 
 @lru_cache(maxsize=4)
-def _load_model(name: str):
+def cached_model(name: str):
     from toolkit.body import load_model
 
     return load_model(name)
 
 
-def _paths(out: Path, stage: str, stem: str, frame: int, ext: str) -> Path:
+def stage_path(out: Path, stage: str, stem: str, frame: int, ext: str) -> Path:
     return out / stage / f"{stem}.{frame:06d}.{ext}"
 
 
-def _done(npz: Path) -> bool:
+def is_done(npz: Path) -> bool:
     return npz.is_file() and npz.with_suffix(".ply").is_file()
 
 
-def _labels_path(out: Path, frame: int) -> Path:
+def labels_path(out: Path, frame: int) -> Path:
     return out / "labels" / f"labels.{frame:06d}.npy"
 
 
@@ -117,12 +117,12 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
     from toolkit.fit.frame import FrameFit, fit_frame
 
     seq, out = ref.open(), Path(out)
-    model, spec = _load_model(model_name), seq.dataset.spec
+    model, spec = cached_model(model_name), seq.dataset.spec
     joints = seq.init_joints()
     results, prev = [], None
     for frame in frames:
-        npz = _paths(out, "registration", seq.name, frame, "npz")
-        if _done(npz) and not force:
+        npz = stage_path(out, "registration", seq.name, frame, "npz")
+        if is_done(npz) and not force:
             prev = FrameFit.load(npz)
             results.append({"frame": frame, "reused": True})
             continue
@@ -157,14 +157,14 @@ def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: st
     from toolkit.segment.prior import semantic_prior
 
     seq, out = ref.open(), Path(out)
-    model, spec = _load_model(model_name), seq.dataset.spec.get("segmentation", {})
+    model, spec = cached_model(model_name), seq.dataset.spec.get("segmentation", {})
     app_path = out / "labels" / "appearance.npz"
     appearance = None if all_cloth or not app_path.is_file() else load_appearance(app_path)
     prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
     results = []
     for frame in frames:
-        path = _labels_path(out, frame)
-        reg = _paths(out, "registration", seq.name, frame, "npz")
+        path = labels_path(out, frame)
+        reg = stage_path(out, "registration", seq.name, frame, "npz")
         if (path.is_file() and not force) or not reg.is_file():
             continue
         scan = seq.load_scan(frame)
@@ -191,15 +191,15 @@ def fit_appearance_model(seq, out: Path, model_name: str, frame: int) -> None:
     if scan.colors is None:
         log.warning("%s: scans have no colour; every point is labelled cloth", seq.path)
         return
-    model = _load_model(model_name)
-    V = FrameFit.load(_paths(out, "registration", seq.name, frame, "npz")).vertices
+    model = cached_model(model_name)
+    V = FrameFit.load(stage_path(out, "registration", seq.name, frame, "npz")).vertices
     appearance = fit_appearance(scan, V, semantic_groups(model), seq.dataset.spec.get("segmentation", {}))
     appearance.save(path)
 
 
 def frame_labels(out: Path, frame: int, scan) -> np.ndarray:
     """Labels (P,) of a (cleaned) scan's points from the frame's labels file (file vertex order)."""
-    labels = np.load(_labels_path(out, frame))
+    labels = np.load(labels_path(out, frame))
     return labels[scan.source_index].astype(np.int64)
 
 
@@ -212,7 +212,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     from toolkit.scan import Scan, write_ply
 
     seq, out = ref.open(), Path(out)
-    model, spec = _load_model(model_name), seq.dataset.spec
+    model, spec = cached_model(model_name), seq.dataset.spec
     fu_npz = out / "fusion" / "fusion_mesh.npz"
     scale = 1.0 / seq.dataset.scale
     if fu_npz.is_file() and not force:
@@ -220,7 +220,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     t0 = time.perf_counter()
     parts = []
     for frame in frames:
-        reg = FrameFit.load(_paths(out, "registration", seq.name, frame, "npz"))
+        reg = FrameFit.load(stage_path(out, "registration", seq.name, frame, "npz"))
         scan = seq.load_scan(frame, clean=True)
         posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
         pts, nrm = unpose_frame(scan.points, scan.normals, posed.vertices, posed.vertex_transforms)
@@ -231,7 +231,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     write_ply(out / "fusion" / "fusion_scan.ply", fused.points * scale, colors=colors, normals=fused.normals)
     write_npy(out / "fusion" / "fusion_scan_labels.npy", fused.labels.astype(np.int8))
     t_scan = time.perf_counter() - t0
-    betas = np.mean([FrameFit.load(_paths(out, "registration", seq.name, f, "npz")).beta for f in frames], 0)
+    betas = np.mean([FrameFit.load(stage_path(out, "registration", seq.name, f, "npz")).beta for f in frames], 0)
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(out / "fusion" / "fusion_scan.ply"))
@@ -251,23 +251,23 @@ def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str
     from toolkit.scan import write_ply
 
     seq, out = ref.open(), Path(out)
-    model, spec = _load_model(model_name), seq.dataset.spec
+    model, spec = cached_model(model_name), seq.dataset.spec
     weights = dict(spec["weights"])
     weights["skin"] *= spec["refine"]["skin_factor"]
     fu = FrameFit.load(out / "fusion" / "fusion_mesh.npz") if use_fusion else None
     units_scale = 1.0 / seq.dataset.scale
     results = []
     for frame in frames:
-        npz = _paths(out, "detailed", seq.name, frame, "npz")
-        reg_path = _paths(out, "registration", seq.name, frame, "npz")
-        if (_done(npz) and not force) or not reg_path.is_file():
+        npz = stage_path(out, "detailed", seq.name, frame, "npz")
+        reg_path = stage_path(out, "registration", seq.name, frame, "npz")
+        if (is_done(npz) and not force) or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
         beta = fu.beta if fu is not None else reg.beta
         template = fu.T_Est if fu is not None else model.rest_shape(reg.beta)
         if fu is not None:
             posed = pose_body(model, reg.pose, reg.trans, beta, template).vertices
-            write_ply(_paths(out, "fusion", seq.name, frame, "ply"), posed * units_scale, model.f)
+            write_ply(stage_path(out, "fusion", seq.name, frame, "ply"), posed * units_scale, model.f)
         scan = seq.load_scan(frame, clean=True)
         labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
         init = FrameFit(pose=reg.pose, trans=reg.trans, beta=beta, T_Est=template, vertices=reg.vertices,
@@ -297,6 +297,16 @@ def _versions() -> dict:
     return out
 
 
+def _previous_timings(path: Path) -> dict:
+    """Stage timings of an earlier run of the same sequence (kept for stages a resumed run skips)."""
+    import json
+
+    try:
+        return json.loads(path.read_text()).get("timings", {})
+    except (OSError, ValueError):
+        return {}
+
+
 def _collect(stage: StageLog, results: list[dict]) -> None:
     for r in results:
         if r.get("reused"):
@@ -316,7 +326,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     out = Path(out_root) / seq.subject / seq.name
     ref = SequenceRef(str(seq.dataset.source), seq.subject, seq.name)
     model_name = options.model or seq.dataset.model_name(seq.subject)
-    _load_model(model_name)
+    cached_model(model_name)
     frames = select_frames(seq.frames, options.frames)
     spec = seq.dataset.spec
     workers = max(1, options.workers)
@@ -333,7 +343,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
                                      for c in chunks(frames, size)], desc="registration", **kw)
     _collect(st, [r for chunk in res for r in chunk])
     st.seconds = time.perf_counter() - t0
-    done = [f for f in frames if _paths(out, "registration", seq.name, f, "npz").is_file()]
+    done = [f for f in frames if stage_path(out, "registration", seq.name, f, "npz").is_file()]
     if not done:
         raise UnderclothError(f"{seq.path}: no frame could be registered; see the warnings above")
 
@@ -371,6 +381,8 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     _collect(st, [r for chunk in res for r in chunk])
     st.seconds = time.perf_counter() - t0
 
+    previous = _previous_timings(out / "run.json")
+    timings = {k: (previous[k] if v.fitted == 0 and k in previous else v.seconds) for k, v in stages.items()}
     run = {
         "subject": seq.subject, "sequence": seq.name, "dataset": str(seq.dataset.source),
         "kind": seq.kind, "units": seq.units, "fps": seq.fps, "model": model_name,
@@ -378,7 +390,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
                      "fusion": spec["fusion"]},
         "frames": frames, "registered": done, "fusion_frames": fusion_frames if use_fusion else [],
         "versions": _versions(),
-        "timings": {k: v.seconds for k, v in stages.items()} | {"total": time.perf_counter() - t_all},
+        "timings": timings | {"total": sum(timings.values()), "this_run": time.perf_counter() - t_all},
         "per_frame_seconds": {k: float(np.median(v.fit_seconds)) for k, v in stages.items() if v.fit_seconds},
         "energies": {k: v.energies for k, v in stages.items()},
         "warnings": [w for v in stages.values() for w in v.warnings],

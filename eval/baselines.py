@@ -1,0 +1,80 @@
+"""Baselines written beside the method's bodies, so every table can show them.
+
+- `naive`: the model fitted to the whole scan as if naked: the parametric body
+  M(beta_k, theta_k) of the all-skin registration (too fat by the clothing).
+- `visible_skin` (supplementary 3.3): the model fitted to the skin-labelled
+  points only, no clothing terms; it goes wrong where skin is occluded.
+
+Both read the registration and labels of a finished `undercloth fit` run and
+write `<out>/<subject>/<seq>/<baseline>/<seq>.<NNNNNN>.ply` (+ .npz).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.executor import chunks, run_tasks
+from toolkit.pipeline import SequenceRef, cached_model, frame_labels, is_done, stage_path
+
+BASELINES = ("naive", "visible_skin")
+
+
+def _write_parametric(npz: Path, fit, model, units: str) -> None:
+    """Save a fit with its free-form detail dropped: the model's own shape M(beta, theta)."""
+    from dataclasses import replace
+
+    from toolkit.body.lbs import pose_body
+
+    rest = model.rest_shape(fit.beta)
+    posed = pose_body(model, fit.pose, fit.trans, fit.beta).vertices
+    replace(fit, T_Est=rest, vertices=posed).save(npz, units=units)
+
+
+def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, which: str,
+                    force: bool) -> list[dict]:
+    """Task: one baseline's bodies for consecutive frames of a fitted sequence."""
+    from toolkit.fit.frame import FrameFit, fit_frame
+
+    seq, out = ref.open(), Path(out)
+    model, spec = cached_model(model_name), seq.dataset.spec
+    done = []
+    for frame in frames:
+        npz = stage_path(out, which, seq.name, frame, "npz")
+        reg_path = stage_path(out, "registration", seq.name, frame, "npz")
+        if (is_done(npz) and not force) or not reg_path.is_file():
+            continue
+        reg = FrameFit.load(reg_path)
+        if which == "naive":
+            _write_parametric(npz, reg, model, seq.units)
+        else:
+            scan = seq.load_scan(frame, clean=True)
+            labels = frame_labels(out, frame, scan)
+            if not np.any(labels == 0):
+                labels = np.zeros_like(labels)
+            weights = {**spec["weights"], "outside": 0.0, "fit": 0.0}
+            fit = fit_frame(scan, model, labels=labels, weights=weights, init=reg, settings=spec["solver"])
+            _write_parametric(npz, fit, model, seq.units)
+        done.append(frame)
+    return done
+
+
+def run_baselines(results: str | Path, which: tuple[str, ...] = BASELINES, workers: int = 1,
+                  scheduler: str = "local", force: bool = False) -> dict:
+    """Write the baselines for every fitted sequence under a results folder; returns frames per sequence."""
+    import json
+
+    written = {}
+    for run_json in sorted(Path(results).glob("*/*/run.json")):
+        run = json.loads(run_json.read_text())
+        ref = SequenceRef(run["dataset"], run["subject"], run["sequence"])
+        out = run_json.parent
+        frames = run["registered"]
+        for name in which:
+            items = [(ref, c, str(out), run["model"], name, force)
+                     for c in chunks(frames, math.ceil(len(frames) / max(1, workers)))]
+            res = run_tasks(baseline_frames, items, workers=workers, scheduler=scheduler, desc=name)
+            written[f"{run['subject']}/{run['sequence']}/{name}"] = sum(len(r) for r in res)
+    return written

@@ -1,0 +1,43 @@
+"""`undercloth demo`: the whole job on the embedded defaults.
+
+Generates a short synthetic BUFF-like sequence with the shipped body model,
+runs the pipeline (registration, segmentation, fusion, detail refinement) and
+the naive baseline on it, evaluates against the exact ground truth and prints
+the error table and where the results and pictures are.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", resolution: int = 100_000,
+             workers: int = 2, seed: int = 0) -> Path:
+    """Generate (or reuse) `<out>/data`, fit into `<out>/results`, report into `<out>/report`."""
+    from eval.baselines import run_baselines
+    from eval.report import run_eval
+    from toolkit.pipeline import FitOptions, fit_path
+    from toolkit.synth.generate import SynthConfig, generate
+
+    out = Path(out)
+    data, results, report = out / "data", out / "results", out / "report"
+    if not (data / "dataset.json").is_file():
+        print(f"generating a synthetic BUFF-like sequence in {data} ...")
+        generate(SynthConfig(out=data, kind="buff", subjects=1, garments=["shortlong"], actions=["hips"],
+                             seconds=seconds, resolution=resolution, seed=seed))
+    print(f"fitting frames {frames} into {results} ...")
+    runs = fit_path(data, results, FitOptions(frames=frames, workers=workers))
+    run_baselines(results, ("naive",), workers=workers)
+    report_dir = run_eval([str(results)], str(data), str(report), None, heatmaps=True)
+    text = (report_dir / "report.md").read_text()
+    print(text.split("\n## ", 2)[1] if "\n## " in text else text)
+    for run in runs:
+        t = run["timings"]
+        print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames, total {t['total']:.0f} s "
+              f"(registration {t['registration']:.0f} s, segmentation {t['segmentation']:.0f} s, "
+              f"fusion {t['fusion']:.0f} s, refinement {t['refinement']:.0f} s)")
+    print(f"results: {results}\nreport:  {report_dir / 'report.md'}")
+    return report_dir
