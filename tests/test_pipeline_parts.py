@@ -1,0 +1,75 @@
+"""Pipeline building blocks: frame selection, fusion unposing and sampling, the task executor, atomic writes."""
+
+import numpy as np
+import pytest
+
+from toolkit.body import load_model
+from toolkit.body.lbs import pose_body
+from toolkit.errors import UnderclothError
+from toolkit.executor import chunks, run_tasks
+from toolkit.fusion import FusionScan, merge, sample_frames, unpose_frame
+from toolkit.geometry import vertex_normals
+from toolkit.io_atomic import atomic_path, write_json
+from toolkit.pipeline import select_frames
+
+
+def test_select_frames_slices_the_frame_list():
+    frames = list(range(5, 125))
+    assert select_frames(frames, None) == frames
+    assert select_frames(frames, "0:60:3") == frames[0:60:3]
+    assert select_frames(frames, "10:") == frames[10:]
+    assert select_frames(frames, "-1") == [124]
+
+
+@pytest.mark.parametrize("bad", ["a:b", "1:2:3:4", "200:300", "0:10:0"])
+def test_select_frames_rejects_bad_specs(bad):
+    with pytest.raises((UnderclothError, ValueError)):
+        select_frames(list(range(100)), bad)
+
+
+def test_sample_frames_one_every_period():
+    assert sample_frames(list(range(1, 121)), 60, 1 / 3) == [1, 21, 41, 61, 81, 101]
+    assert sample_frames(list(range(0, 120, 7)), 60, 1 / 3) == [0, 21, 42, 63, 84, 105]
+    assert sample_frames([3], 60, 1 / 3) == [3]
+
+
+def test_unpose_frame_recovers_rest_points_and_normals():
+    model = load_model("test")
+    rng = np.random.default_rng(3)
+    posed = pose_body(model, rng.normal(scale=0.25, size=(24, 3)), np.array([0.3, 0.9, -0.2]))
+    normals = vertex_normals(posed.vertices, model.f)
+    offset = posed.vertices + 0.002 * normals
+    rest, rest_n = unpose_frame(offset, normals, posed.vertices, posed.vertex_transforms)
+    rest_normals = vertex_normals(posed.rest_vertices, model.f)
+    assert np.abs(rest - posed.rest_vertices).max() < 0.004
+    assert np.median(np.einsum("ij,ij->i", rest_n, rest_normals)) > 0.99
+
+
+def test_merge_subsamples_and_keeps_attributes_aligned():
+    parts = [FusionScan(np.full((50, 3), k, float), np.tile([0, 0, 1.0], (50, 1)), np.full(50, k),
+                        None, np.full(50, k)) for k in range(3)]
+    fused = merge(parts, max_points=60)
+    assert fused.points.shape == (60, 3) and fused.colors is None
+    assert np.array_equal(fused.points[:, 0], fused.labels) and np.array_equal(fused.frame, fused.labels)
+
+
+def _square(x, y=0):
+    return x * x + y
+
+
+def test_run_tasks_keeps_item_order_in_processes():
+    items = [(i, 1) for i in range(7)]
+    assert run_tasks(_square, items, workers=2) == [i * i + 1 for i in range(7)]
+    assert run_tasks(_square, items, workers=1) == [i * i + 1 for i in range(7)]
+    assert chunks(range(7), 3) == [[0, 1, 2], [3, 4, 5], [6]]
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "result.json"
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("crash")
+    assert list(tmp_path.iterdir()) == []
+    write_json(target, {"a": np.float32(1.5)})
+    assert target.read_text().strip().startswith("{") and list(tmp_path.iterdir()) == [target]
