@@ -21,6 +21,7 @@ from eval.layout import MethodSource, frame_files, result_sequences
 from eval.metrics import sequence_mean, surface_error, unposed_surface_error
 from toolkit.datasets import Dataset, split_sequence_name
 from toolkit.errors import UnderclothError
+from toolkit.geometry import MeshQuery
 from toolkit.scan import read_mesh
 
 log = logging.getLogger(__name__)
@@ -34,13 +35,35 @@ def read_body(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(V, dtype=np.float64) * scale, np.asarray(F, dtype=np.int64)
 
 
-def read_transforms(ply_path: Path) -> np.ndarray | None:
+def read_transforms(ply_path: Path, n_vertices: int) -> np.ndarray | None:
     """Per-vertex skinning transforms (N, 3, 4), metres, from the `vertex_transforms` of the npz beside a body PLY, or None."""
     npz = ply_path.with_suffix(".npz")
     if not npz.is_file():
         return None
     with np.load(npz) as data:
-        return np.asarray(data["vertex_transforms"], dtype=np.float64) if "vertex_transforms" in data else None
+        if "vertex_transforms" not in data:
+            return None
+        T = np.asarray(data["vertex_transforms"], dtype=np.float64)
+    if T.shape != (n_vertices, 3, 4):
+        raise UnderclothError(f"{npz}: vertex_transforms must be ({n_vertices}, 3, 4) for the {n_vertices} vertices "
+                              f"of {ply_path.name}, got {T.shape}; write it again with the body")
+    return T
+
+
+@dataclass
+class GroundTruthFrame:
+    """One frame's ground-truth body: V (N, 3) metres, F (M, 3), its closest-point query (built once for every
+    method) and its skinning transforms (N, 3, 4) or None."""
+
+    V: np.ndarray
+    F: np.ndarray
+    query: MeshQuery
+    transforms: np.ndarray | None
+
+    @classmethod
+    def read(cls, path: Path, scale: float) -> "GroundTruthFrame":
+        V, F = read_body(path, scale)
+        return cls(V, F, MeshQuery(V, F), read_transforms(path, len(V)))
 
 
 @dataclass
@@ -91,21 +114,14 @@ class SequenceErrors:
                 "per_frame": self.posed, "per_frame_unposed": self.unposed, "summary": summary}
 
 
-def evaluate_frame(gt_path: Path, est_path: Path, scale: float) -> tuple[dict, dict | None]:
-    """Posed summary and, when both sides have transforms (or the estimate has), the unposed one, for one frame."""
-    gt_V, gt_F = read_body(gt_path, scale)
+def evaluate_frame(gt: GroundTruthFrame, est_path: Path, scale: float) -> tuple[dict, dict | None]:
+    """Posed summary of one method's body for one frame and, when the body has skinning transforms, the unposed one."""
     est_V, est_F = read_body(est_path, scale)
-    posed = surface_error(gt_V, gt_F, est_V, est_F).summary()
-    est_T = read_transforms(est_path)
+    posed = surface_error(gt.V, gt.F, est_V, est_F, gt.query).summary()
+    est_T = read_transforms(est_path, len(est_V))
     if est_T is None:
         return posed, None
-    if est_T.shape != (len(est_V), 3, 4):
-        raise UnderclothError(f"{est_path.with_suffix('.npz')}: vertex_transforms must be ({len(est_V)}, 3, 4), "
-                              f"got {est_T.shape}; rewrite it with the body")
-    gt_T = read_transforms(gt_path)
-    if gt_T is not None and gt_T.shape != (len(gt_V), 3, 4):
-        gt_T = None
-    return posed, unposed_surface_error(gt_V, gt_F, est_V, est_F, est_T, gt_T).summary()
+    return posed, unposed_surface_error(gt.V, gt.F, est_V, est_F, est_T, gt.transforms).summary()
 
 
 @dataclass
@@ -141,25 +157,27 @@ def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = Tru
         if not gt_frames:
             no_gt.append((subject, seq))
             continue
-        jobs += [(subject, seq, m, gt_frames) for m in methods if frame_files(m.folder_path(subject, seq), seq)]
+        present = {m.name: frame_files(m.folder_path(subject, seq), seq) for m in methods}
+        jobs.append((subject, seq, gt_frames, {k: v for k, v in present.items() if v}))
     if no_gt:
         log.info("no per-frame ground-truth bodies for %s", ", ".join(f"{s}/{q}" for s, q in no_gt))
     out = []
-    with tqdm(total=sum(len(j[3]) for j in jobs), desc="BUFF errors", unit="frame", disable=not progress,
+    with tqdm(total=sum(len(j[2]) for j in jobs), desc="BUFF errors", unit="frame", disable=not progress,
               leave=False) as bar:
-        for subject, seq, m, gt_frames in jobs:
-            est_frames = frame_files(m.folder_path(subject, seq), seq)
-            rec = SequenceErrors(subject, seq, m.name, list(gt_frames))
+        for subject, seq, gt_frames, present in jobs:
+            recs = {name: SequenceErrors(subject, seq, name, list(gt_frames)) for name in present}
             for frame, gt_path in gt_frames.items():
-                posed, unposed = (evaluate_frame(gt_path, est_frames[frame], ds.scale) if frame in est_frames
-                                  else (None, None))
-                rec.posed.append(posed)
-                rec.unposed.append(unposed)
+                gt = GroundTruthFrame.read(gt_path, ds.scale)
+                for name, files in present.items():
+                    posed, unposed = evaluate_frame(gt, files[frame], ds.scale) if frame in files else (None, None)
+                    recs[name].posed.append(posed)
+                    recs[name].unposed.append(unposed)
                 bar.update()
-            if rec.missing:
-                log.warning("%s: no body for %d of %d ground-truth frames of %s/%s", m.name, len(rec.missing),
-                            len(rec.frames), subject, seq)
-            out.append(rec)
+            for rec in recs.values():
+                if rec.missing:
+                    log.warning("%s: no body for %d of %d ground-truth frames of %s/%s", rec.method,
+                                len(rec.missing), len(rec.frames), subject, seq)
+            out.extend(recs.values())
     return BuffResults(sequences=out, methods=[m.name for m in methods], no_ground_truth=no_gt)
 
 

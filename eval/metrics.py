@@ -37,14 +37,15 @@ class ErrorStats:
         return asdict(self)
 
 
-def weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
-    """Quantile q in [0, 1] of values x (P,) with non-negative weights w (P,) (interpolated, matches np.quantile for equal weights)."""
+def weighted_quantile(x: np.ndarray, w: np.ndarray, q) -> np.ndarray:
+    """Quantiles q (float or (Q,) in [0, 1]) of values x (P,) with non-negative weights w (P,); interpolated like
+    np.quantile, which it matches for equal weights."""
     order = np.argsort(x)
     xs, ws = x[order], w[order]
     cw = np.cumsum(ws)
     span = cw[-1] - ws[-1]
     pos = (cw - ws) / span if span > 0 else np.zeros_like(cw)
-    return float(np.interp(q, pos, xs))
+    return np.interp(q, pos, xs)
 
 
 def error_stats(dist: np.ndarray, weights: np.ndarray | None = None) -> ErrorStats:
@@ -55,8 +56,8 @@ def error_stats(dist: np.ndarray, weights: np.ndarray | None = None) -> ErrorSta
         return ErrorStats(nan, nan, nan, nan, nan, 0)
     w = np.ones_like(d) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
     w = w / w.sum()
-    return ErrorStats(mean=float(w @ d), median=weighted_quantile(d, w, 0.5),
-                      rms=float(np.sqrt(w @ d**2)), p95=weighted_quantile(d, w, 0.95),
+    median, p95 = weighted_quantile(d, w, [0.5, 0.95])
+    return ErrorStats(mean=float(w @ d), median=float(median), rms=float(np.sqrt(w @ d**2)), p95=float(p95),
                       max=float(d.max()), n=int(d.size))
 
 
@@ -97,10 +98,12 @@ class SurfaceError:
                 "symmetric": self.symmetric.as_dict()}
 
 
-def surface_error(gt_V: np.ndarray, gt_F: np.ndarray, est_V: np.ndarray, est_F: np.ndarray) -> SurfaceError:
-    """Distances both ways between the ground-truth mesh (Ng, 3), (Mg, 3) and the estimate (Ne, 3), (Me, 3), same pose and units."""
+def surface_error(gt_V: np.ndarray, gt_F: np.ndarray, est_V: np.ndarray, est_F: np.ndarray,
+                  gt_query: MeshQuery | None = None) -> SurfaceError:
+    """Distances both ways between the ground-truth mesh (Ng, 3), (Mg, 3) and the estimate (Ne, 3), (Me, 3), same
+    pose and units; gt_query is the ground truth's MeshQuery when already built (one per frame for many methods)."""
     return SurfaceError(gt_to_est=point_to_surface(gt_V, est_V, est_F),
-                        est_to_gt=point_to_surface(est_V, gt_V, gt_F))
+                        est_to_gt=point_to_surface(est_V, gt_V, gt_F, gt_query))
 
 
 def body_transforms(model: BodyModel, pose: np.ndarray, trans: np.ndarray, beta: np.ndarray | None = None,

@@ -57,6 +57,24 @@ def test_tube_offset_along_normals_gives_offset():
     assert e.reverse.mean < 2.0
 
 
+def test_body_offset_along_normals_gives_2mm():
+    """A shipped body posed, pushed out 2 mm along its vertex normals: every vertex's copy is exactly 2 mm away,
+    so no distance exceeds 2 mm, and faceting and creases pull the mean only slightly below it."""
+    from toolkit.body import load_model
+
+    model = load_model("female")
+    pose = np.zeros((24, 3))
+    pose[16, 2], pose[17, 2], pose[1, 0] = -0.8, 0.8, -0.4
+    V = pose_body(model, pose, np.array([0.1, 0.9, 0.0])).vertices
+    e = surface_error(V, model.f, V + 0.002 * vertex_normals(V, model.f), model.f)
+    for s in (e.forward, e.reverse, e.symmetric):
+        assert s.mean == pytest.approx(2.0, abs=0.1)
+        assert s.median == pytest.approx(2.0, abs=0.03)
+        assert s.max <= 2.0 + 1e-6
+    mm = surface_error(V * 1000, model.f, (V + 0.002 * vertex_normals(V, model.f)) * 1000, model.f)
+    assert mm.forward.mean / 1000 == pytest.approx(e.forward.mean, rel=1e-4)
+
+
 def test_identical_meshes_give_zero():
     V, F = sphere()
     e = surface_error(V, F, V.copy(), F.copy())
