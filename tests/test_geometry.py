@@ -170,3 +170,13 @@ def test_geodesic_components_and_unreferenced():
     assert np.isinf(field.distance(np.zeros(len(V2), bool))).all()
     with pytest.raises(ValueError):
         field.distance(src[:-1])
+
+
+def test_point_index_precision_in_millimetres():
+    rng = np.random.default_rng(4)
+    P = rng.normal(scale=300.0, size=(2000, 3)) + [4000.0, 1000.0, -2500.0]
+    q = P[:100] + rng.normal(scale=2.0, size=(100, 3))
+    dist, idx = PointIndex(P).nearest(q)
+    ref = np.linalg.norm(q[:, None] - P[None], axis=-1)
+    assert dist.dtype == np.float64 and np.array_equal(idx, ref.argmin(1))
+    assert np.allclose(dist, ref.min(1), atol=1e-3)

@@ -118,10 +118,11 @@ class MeshQuery:
 class PointIndex:
     """Nearest-neighbour queries against a fixed point set (P, 3); build once, query often.
 
-    k-nearest queries use Open3D's NearestNeighborSearch (float32 relative to
-    the centre; measured faster than scipy's cKDTree, see eval.bench_geometry),
-    distances are recomputed in float64; radius queries use a cKDTree built on
-    first use.
+    k-nearest queries use Open3D's NearestNeighborSearch on float32
+    coordinates relative to the centre (distances good to ~1e-7 of the
+    coordinates; measured faster than scipy's cKDTree for queries away from
+    the points, as fast near them, see eval.bench_geometry); radius queries use
+    a cKDTree built on first use.
     """
 
     def __init__(self, points: np.ndarray):
@@ -144,9 +145,9 @@ class PointIndex:
         if len(q) == 0:
             shape = (0,) if k == 1 else (0, k_eff)
             return np.zeros(shape), np.zeros(shape, dtype=np.int64)
-        idx, _ = self._nns.knn_search(self._o3d.core.Tensor((q - self.centre).astype(np.float32)), k_eff)
+        idx, d2 = self._nns.knn_search(self._o3d.core.Tensor((q - self.centre).astype(np.float32)), k_eff)
         idx = idx.numpy().astype(np.int64).reshape(len(q), k_eff)
-        dist = np.linalg.norm(self.points[idx] - q[:, None, :], axis=2)
+        dist = np.sqrt(d2.numpy().astype(np.float64).reshape(len(q), k_eff))
         if k == 1:
             return dist[:, 0], idx[:, 0]
         return dist, idx
