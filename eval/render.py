@@ -1,7 +1,7 @@
 """Heat maps of per-vertex error on bodies, rendered headless, in the style of the supplementary's Figure 2.
 
-Ground truth (grey) beside each method's body coloured by its per-vertex error,
-front and back views, one shared colour bar in mm.
+Ground truth (grey) beside each method's body coloured by each vertex's distance
+to the ground-truth surface, front and back views, one shared colour bar in mm.
 """
 
 from __future__ import annotations
@@ -40,22 +40,32 @@ def render_panel(panel: HeatPanel, vmax_mm: float, view, size: int) -> np.ndarra
     return render_mesh(panel.V, panel.F, colors, size=size, view=view)
 
 
+def crop_to_content(image: np.ndarray, margin: int = 4) -> np.ndarray:
+    """The (H, W, 3) uint8 image cut to the box around its non-white pixels, plus a margin."""
+    ink = np.any(image < 250, axis=2)
+    if not ink.any():
+        return image
+    rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    return image[max(rows[0] - margin, 0):rows[-1] + margin + 1, max(cols[0] - margin, 0):cols[-1] + margin + 1]
+
+
 def heatmap_figure(panels: list[HeatPanel], path: str | Path, vmax_mm: float | None = None,
                    views: tuple = ("front", "back"), size: int = 420, title: str = "") -> Path:
     """Write a PNG with one column per panel and one row per view, and a colour bar 0..vmax_mm (mm)."""
     vmax = colour_scale(panels) if vmax_mm is None else float(vmax_mm)
-    fig, axes = plt.subplots(len(views), len(panels), figsize=(2.3 * len(panels) + 0.8, 3.1 * len(views)),
-                             squeeze=False)
+    fig, axes = plt.subplots(len(views), len(panels), figsize=(1.9 * len(panels) + 0.9, 3.6 * len(views)),
+                             squeeze=False, gridspec_kw={"wspace": 0.02, "hspace": 0.04})
     for j, panel in enumerate(panels):
         for i, view in enumerate(views):
             ax = axes[i, j]
-            ax.imshow(render_panel(panel, vmax, view, size))
+            ax.imshow(crop_to_content(render_panel(panel, vmax, view, size)))
             ax.set_axis_off()
             if i == 0:
                 mean = "" if panel.error_mm is None else f"\nmean {np.nanmean(panel.error_mm):.2f} mm"
                 ax.set_title(panel.title + mean, fontsize=9)
     mappable = plt.cm.ScalarMappable(norm=plt.Normalize(0.0, vmax), cmap=HEAT_CMAP)
-    fig.colorbar(mappable, ax=axes.ravel().tolist(), fraction=0.03, pad=0.02, label="error (mm)")
+    fig.colorbar(mappable, ax=axes.ravel().tolist(), fraction=0.03, pad=0.02,
+                 label="distance to the ground-truth surface (mm)")
     if title:
         fig.suptitle(title, fontsize=10)
     return save_figure(fig, path)
