@@ -47,6 +47,20 @@ solver:
   damping: 0.001
   tolerance: 0.001
 fusion: {sample_period_s: 0.3333333333333333}
+segmentation:
+  fit_points: 20000
+  max_modes: 8
+  bic_margin: 0.02
+  skin_lift: 1.0
+  garment_share: 0.2
+  shared_share: 0.15
+  point_cost_cap: 10.0
+  seed: 0
+  pairwise: 1.0
+  prefer: 2.0
+  forbid: 1000.0
+  refine_k: 4
+  refine_margin: 1.0
 initialisation: {landmarks: false}
 eval:
   metric: gt_to_estimate

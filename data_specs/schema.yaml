@@ -80,6 +80,24 @@ keys:
     required: true
     keys:
       sample_period_s: {type: number, min: 0, required: true, doc: one frame every this many seconds goes into the fusion scan}
+  segmentation:
+    type: dict
+    required: true
+    doc: skin/garment segmentation (toolkit.segment); costs in nats, per template vertex
+    keys:
+      fit_points: {type: int, min: 1, required: true, doc: first-frame colours (random subset) the mixture is fitted on}
+      max_modes: {type: int, min: 1, required: true, doc: BIC is computed for k = 1..max_modes}
+      bic_margin: {type: number, min: 0, required: true, doc: smallest k with BIC within this fraction of the BIC(1)-to-best drop}
+      skin_lift: {type: number, min: 0, required: true, doc: a mode is skin when its head-and-hands share is this many times the overall share}
+      garment_share: {type: number, min: 0, required: true, doc: a garment mode with less than this share on torso+upper arms and on thighs is a further garment}
+      shared_share: {type: number, min: 0, required: true, doc: a skin mode filling this fraction of the torso (or an upper mode of head+hands) counts in both classes}
+      point_cost_cap: {type: number, min: 0, required: true, doc: cap of one point's -log P(label | colour)}
+      seed: {type: int, required: true, doc: random seed of the subsample and the mixture fit}
+      pairwise: {type: number, min: 0, required: true, doc: Potts weight per template mesh edge}
+      prefer: {type: number, min: 0, required: true, doc: prior cost of not taking a part's preferred label (head, hands skin; torso upper; thighs lower)}
+      forbid: {type: number, min: 0, required: true, doc: prior cost of a forbidden label (upper body lower garment; calves, feet upper garment)}
+      refine_k: {type: int, min: 1, required: true, doc: a scan point chooses among the labels of its k nearest template vertices (1 = nearest vertex only)}
+      refine_margin: {type: number, min: 0, required: true, doc: nats by which a point's colour must favour another nearby label to take it}
   initialisation:
     type: dict
     doc: pose initialisation protocol

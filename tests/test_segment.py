@@ -10,6 +10,9 @@ from toolkit.geometry import mesh_edges
 from toolkit.segment.appearance import FURTHER, LOWER, SKIN, UPPER, fit_appearance
 from toolkit.segment.frame import CLOTH, segment_frame, vertex_unary
 from toolkit.segment.prior import prior_from_groups
+from toolkit.specs import load_spec
+
+SPEC = load_spec("buff")["segmentation"]
 
 BANDS = (("feet", 0.05, FURTHER), ("calves", 0.25, LOWER), ("thighs", 0.45, LOWER), ("torso", 0.75, UPPER),
          ("upper_arms", 0.8, UPPER), ("forearms", 0.85, SKIN), ("hands", 0.9, SKIN), ("head", 1.01, SKIN))
@@ -77,7 +80,7 @@ def toy():
     V, F, groups, truth = _toy_body()
     rng = np.random.default_rng(0)
     scan, _ = _toy_scan(rng, V, truth)
-    app = fit_appearance(scan, V, groups, {"max_modes": 6, "fit_points": 8000})
+    app = fit_appearance(scan, V, groups, {**SPEC, "max_modes": 6, "fit_points": 8000})
     return V, F, groups, truth, app
 
 
@@ -93,8 +96,8 @@ def test_segment_frame_accuracy_and_prior_fixes_corrupted_hands(toy):
     rng = np.random.default_rng(1)
     scan, gt = _toy_scan(rng, V, truth, corrupt=groups["hands"] | groups["head"])
     prior = prior_from_groups(groups, _waist(V), prefer=8.0, forbid=1000.0)
-    with_prior = segment_frame(scan, V, F, app, prior, {"pairwise": 1.0})
-    without = segment_frame(scan, V, F, app, None, {"pairwise": 1.0})
+    with_prior = segment_frame(scan, V, F, app, prior, {**SPEC, "pairwise": 1.0, "refine_k": 1})
+    without = segment_frame(scan, V, F, app, None, {**SPEC, "pairwise": 1.0, "refine_k": 1})
     assert with_prior.vertex_labels.shape == (len(V),) and with_prior.point_labels.shape == (len(gt),)
     acc = np.mean(with_prior.point_labels == gt)
     acc_np = np.mean(without.point_labels == gt)
@@ -109,7 +112,7 @@ def test_smoothness_removes_isolated_noise(toy):
     rng = np.random.default_rng(2)
     scan, gt = _toy_scan(rng, V, truth, per_vertex=2, noise=0.12)
     raw = app.predict_class(scan.colors)
-    seg = segment_frame(scan, V, F, app, None, {"pairwise": 2.0}, edges=mesh_edges(F))
+    seg = segment_frame(scan, V, F, app, None, {**SPEC, "pairwise": 2.0, "refine_k": 1}, edges=mesh_edges(F))
     assert np.mean(seg.point_labels == gt) > np.mean(raw == gt)
 
 
@@ -118,8 +121,8 @@ def test_no_colour_or_ablation_is_all_cloth(toy, caplog):
     scan, _ = _toy_scan(np.random.default_rng(3), V, truth, per_vertex=1)
     grey = SimpleNamespace(points=scan.points, colors=None, path="grey.ply")
     with caplog.at_level(logging.WARNING):
-        seg = segment_frame(grey, V, F, app, None)
+        seg = segment_frame(grey, V, F, app, None, SPEC)
     assert "grey.ply" in caplog.text
     assert np.all(seg.point_labels == CLOTH) and np.all(seg.vertex_labels == CLOTH)
-    seg = segment_frame(scan, V, F, app, None, all_cloth=True)
+    seg = segment_frame(scan, V, F, app, None, SPEC, all_cloth=True)
     assert np.all(seg.point_labels == CLOTH) and seg.point_labels.shape == (len(scan.points),)

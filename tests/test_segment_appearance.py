@@ -49,22 +49,49 @@ def test_fit_mixture_finds_well_separated_colours():
     assert purity > 0.99
 
 
-def test_classify_modes_by_body_groups():
-    rng = np.random.default_rng(2)
-    n = 6000
+def _random_groups(rng, n):
+    """Group names and masks {name: (n,) bool} of n points spread over the body groups."""
     names = ("head", "hands", "feet", "torso", "upper_arms", "forearms", "thighs", "calves")
     where = rng.choice(len(names), n, p=[0.1, 0.05, 0.05, 0.3, 0.1, 0.1, 0.2, 0.1])
-    groups = {k: where == i for i, k in enumerate(names)}
+    return names, {k: where == i for i, k in enumerate(names)}
+
+
+def test_classify_modes_by_body_groups():
+    rng = np.random.default_rng(2)
+    names, groups = _random_groups(rng, 6000)
     mode = np.select([groups["head"] | groups["hands"] | groups["forearms"],
                       groups["torso"] | groups["upper_arms"], groups["thighs"] | groups["calves"]],
                      [0, 1, 2], 3)
     resp = np.eye(4)[mode] * 0.98 + 0.005
-    mode_class, shares, got_names = classify_modes(resp, groups, skin_lift=1.0, garment_share=0.2)
+    mode_class, member, shares, got_names = classify_modes(resp, groups, skin_lift=1.0, garment_share=0.2,
+                                                           shared_share=0.15)
     assert list(mode_class) == [SKIN, UPPER, LOWER, FURTHER]
+    np.testing.assert_array_equal(member, np.eye(4, dtype=bool))
     assert got_names == names
     np.testing.assert_allclose(shares.sum(1), 1.0)
     with pytest.raises(UnderclothError):
-        classify_modes(resp, {**groups, "head": np.zeros(n, bool), "hands": np.zeros(n, bool)}, 1.0, 0.2)
+        none = np.zeros(len(resp), bool)
+        classify_modes(resp, {**groups, "head": none, "hands": none}, 1.0, 0.2, 0.15)
+
+
+def test_skin_coloured_shirt_mode_is_shared_with_upper():
+    rng = np.random.default_rng(3)
+    names, groups = _random_groups(rng, 6000)
+    stripes = groups["torso"] & (rng.random(6000) < 0.3)
+    mode = np.select([stripes, groups["head"] | groups["hands"] | groups["forearms"] | groups["torso"],
+                      groups["upper_arms"], groups["thighs"] | groups["calves"]], [1, 0, 1, 2], 3)
+    resp = np.eye(4)[mode]
+    mode_class, member, _, _ = classify_modes(resp, groups, 1.0, 0.2, 0.15)
+    assert list(mode_class) == [SKIN, UPPER, LOWER, FURTHER]
+    assert member[0, SKIN] and member[0, UPPER]
+    assert member[1:].sum() == 3
+    rgb = np.array([[0.85, 0.62, 0.5], [0.15, 0.3, 0.75], [0.25, 0.25, 0.27], [0.9, 0.9, 0.2]])
+    app = Appearance(np.full(4, 0.25), hsv_features(rgb), np.repeat(np.eye(3)[None] * 0.002, 4, 0),
+                     mode_class, member)
+    assert list(app.shared) == [True, False, False, False]
+    costs = app.class_costs(rgb[:1])
+    assert costs[0, SKIN] == pytest.approx(costs[0, UPPER], abs=1e-6)
+    assert costs[0, LOWER] > costs[0, SKIN] + 5
 
 
 def _toy_appearance():
@@ -89,7 +116,7 @@ def test_save_load_roundtrip(tmp_path):
     app = _toy_appearance()
     app.save(tmp_path / "appearance.npz")
     back = load_appearance(tmp_path / "appearance.npz")
-    for name in ("weights", "means", "covariances", "mode_class", "bic", "mode_shares"):
+    for name in ("weights", "means", "covariances", "mode_class", "member", "bic", "mode_shares"):
         np.testing.assert_array_equal(getattr(back, name), getattr(app, name))
     assert back.group_names == app.group_names and back.point_cost_cap == app.point_cost_cap
     assert (tmp_path / "appearance.json").is_file()

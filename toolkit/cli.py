@@ -91,7 +91,7 @@ def _run_segment(args) -> int:
         fits = fits / seq.subject / seq.name
     model = load_model(args.model or seq.dataset.model_name(seq.subject))
     out = Path(args.out) if args.out else fits
-    summary = segment_sequence(seq, fits, out, model, seq.dataset.spec.get("segmentation", {}),
+    summary = segment_sequence(seq, fits, out, model, seq.dataset.spec["segmentation"],
                                all_cloth=args.all_cloth, use_prior=not args.no_prior)
     print(f"labels: {out / 'labels'} ({len(summary['frames'])} frames)")
     return 0

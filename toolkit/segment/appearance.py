@@ -16,6 +16,18 @@ captures). Every other mode is a garment: upper (1) if more of its points are
 on torso and upper arms than on thighs, lower (2) otherwise, and a further
 garment (3, socks, shoes, a second layer) when neither share reaches
 `garment_share`.
+
+A garment coloured like skin makes modes that hold both: a skin mode that
+fills at least `shared_share` of the torso's points, or an upper-garment mode
+that fills that much of the head-and-hands points, counts in both the skin
+and the upper-garment likelihoods. Colour then does not separate the two
+there and the body prior and the smoothness decide (the torso and upper
+garment are covered by the upper garment in both target outfits; thighs are
+not used this way because shorts leave them partly bare).
+
+Settings come from the data spec's `segmentation` section: fit_points,
+max_modes, bic_margin, skin_lift, garment_share, shared_share,
+point_cost_cap, seed.
 """
 
 from __future__ import annotations
@@ -35,17 +47,6 @@ log = logging.getLogger(__name__)
 SKIN, UPPER, LOWER, FURTHER = 0, 1, 2, 3
 CLASS_NAMES = ("skin", "upper", "lower", "further")
 
-DEFAULTS = {
-    "fit_points": 20000,
-    "max_modes": 8,
-    "bic_margin": 0.02,
-    "skin_lift": 1.0,
-    "garment_share": 0.2,
-    "point_cost_cap": 10.0,
-    "seed": 0,
-}
-
-
 def hsv_features(rgb: np.ndarray) -> np.ndarray:
     """Hue-safe HSV features (P, 3) = (s cos h, s sin h, v) of colours rgb (P, 3) in [0, 1]."""
     rgb = np.clip(np.asarray(rgb, dtype=np.float64).reshape(-1, 3), 0.0, 1.0)
@@ -64,19 +65,28 @@ class Appearance:
     """A fitted Gaussian mixture in hsv_features space with a class per mode.
 
     weights (K,), means (K, 3), covariances (K, 3, 3), mode_class (K,) int in
-    {0 skin, 1 upper, 2 lower, 3 further}; bic (k_max,) BIC for k = 1..k_max;
-    mode_shares (K, G) share of each mode's points on each group in
-    `group_names`; point_cost_cap caps each point's cost per label (nats).
+    {0 skin, 1 upper, 2 lower, 3 further}; member (K, 4) bool, the classes
+    whose likelihood each mode counts in (its own class, plus skin or upper
+    for a shared mode); bic (k_max,) BIC for k = 1..k_max; mode_shares (K, G)
+    share of each mode's points on each group in `group_names`;
+    point_cost_cap caps each point's cost per label (nats).
     """
 
     weights: np.ndarray
     means: np.ndarray
     covariances: np.ndarray
     mode_class: np.ndarray
+    member: np.ndarray | None = None
     bic: np.ndarray = field(default_factory=lambda: np.zeros(0))
     mode_shares: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     group_names: tuple[str, ...] = ()
-    point_cost_cap: float = DEFAULTS["point_cost_cap"]
+    point_cost_cap: float = 10.0
+
+    def __post_init__(self):
+        self.mode_class = np.asarray(self.mode_class, dtype=np.int64)
+        if self.member is None:
+            self.member = np.eye(len(CLASS_NAMES), dtype=bool)[self.mode_class]
+        self.member = np.asarray(self.member, dtype=bool)
 
     @property
     def n_modes(self) -> int:
@@ -84,8 +94,13 @@ class Appearance:
 
     @property
     def classes(self) -> np.ndarray:
-        """Sorted class ids (C,) that some mode belongs to."""
-        return np.unique(self.mode_class)
+        """Sorted class ids (C,) that some mode counts in."""
+        return np.flatnonzero(self.member.any(0))
+
+    @property
+    def shared(self) -> np.ndarray:
+        """(K,) bool: modes counted in more than one class."""
+        return self.member.sum(1) > 1
 
     def mode_log_prob(self, feats: np.ndarray) -> np.ndarray:
         """log(pi_m N(f | mu_m, Sigma_m)) (P, K) for features feats (P, 3)."""
@@ -106,7 +121,7 @@ class Appearance:
         """
         lp = self.mode_log_prob(hsv_features(rgb))
         cls = self.classes
-        per_class = np.stack([np.logaddexp.reduce(lp[:, self.mode_class == c], axis=1) for c in cls], 1)
+        per_class = np.stack([np.logaddexp.reduce(lp[:, self.member[:, c]], axis=1) for c in cls], 1)
         post = per_class - np.logaddexp.reduce(per_class, axis=1, keepdims=True)
         return np.minimum(-post, self.point_cost_cap)
 
@@ -119,11 +134,12 @@ class Appearance:
         return {
             "n_modes": self.n_modes,
             "classes": [CLASS_NAMES[c] for c in self.classes],
-            "modes": [{"class": CLASS_NAMES[int(c)], "weight": float(w), "mean_hsv_feature": mu.tolist(),
+            "modes": [{"class": CLASS_NAMES[int(c)], "counts_in": [CLASS_NAMES[j] for j in np.flatnonzero(mem)],
+                       "weight": float(w), "mean_hsv_feature": mu.tolist(),
                        "group_shares": dict(zip(self.group_names, map(float, sh)))}
-                      for c, w, mu, sh in zip(self.mode_class, self.weights, self.means,
-                                              self.mode_shares if self.mode_shares.size else
-                                              np.zeros((self.n_modes, 0)))],
+                      for c, mem, w, mu, sh in zip(self.mode_class, self.member, self.weights, self.means,
+                                                   self.mode_shares if self.mode_shares.size else
+                                                   np.zeros((self.n_modes, 0)))],
             "bic": self.bic.tolist(),
             "point_cost_cap": self.point_cost_cap,
         }
@@ -132,7 +148,7 @@ class Appearance:
         """Write the model to `path` (.npz) and a readable summary beside it (.json), atomically."""
         path = Path(path)
         write_npz(path, weights=self.weights, means=self.means, covariances=self.covariances,
-                  mode_class=self.mode_class, bic=self.bic, mode_shares=self.mode_shares,
+                  mode_class=self.mode_class, member=self.member, bic=self.bic, mode_shares=self.mode_shares,
                   group_names=np.array(self.group_names, dtype=str),
                   point_cost_cap=np.float64(self.point_cost_cap))
         write_json(path.with_suffix(".json"), self.to_dict())
@@ -144,8 +160,7 @@ def load_appearance(path: str | Path) -> Appearance:
     if not path.is_file():
         raise UnderclothError(f"{path}: no appearance model here; run `undercloth segment` to fit one")
     with np.load(path) as z:
-        return Appearance(z["weights"], z["means"], z["covariances"], z["mode_class"].astype(np.int64),
-                          z["bic"], z["mode_shares"], tuple(str(g) for g in z["group_names"]),
+        return Appearance(z["weights"], z["means"], z["covariances"], z["mode_class"], z["member"], z["bic"], z["mode_shares"], tuple(str(g) for g in z["group_names"]),
                           float(z["point_cost_cap"]))
 
 
@@ -172,57 +187,64 @@ def fit_mixture(feats: np.ndarray, max_modes: int, margin: float, seed: int):
 
 
 def classify_modes(resp: np.ndarray, point_groups: dict[str, np.ndarray], skin_lift: float,
-                   garment_share: float) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Class per mode (K,) from responsibilities resp (P, K) and per-point group masks {name: (P,) bool}.
+                   garment_share: float, shared_share: float):
+    """Class per mode from responsibilities resp (P, K) and per-point group masks {name: (P,) bool}.
 
-    Returns (mode_class (K,), shares (K, G), group names (G,)); see the module
-    docstring for the rule.
+    Returns (mode_class (K,), member (K, 4) bool, shares (K, G), group names
+    (G,)); see the module docstring for the rule.
     """
     names = tuple(point_groups)
     G = np.stack([point_groups[n] for n in names], 1).astype(np.float64)
-    mass = resp.sum(0)
-    shares = (resp.T @ G) / np.maximum(mass, 1e-12)[:, None]
+    mass = np.maximum(resp.sum(0), 1e-12)
+    shares = (resp.T @ G) / mass[:, None]
     bare = point_groups["head"] | point_groups["hands"]
-    if not np.any(bare):
-        raise UnderclothError("no scan point lies near the template's head or hands: is the registered "
-                              "template aligned with the scan (same units, same frame)?")
-    bare_share = (resp.T @ bare) / np.maximum(mass, 1e-12)
+    torso = point_groups["torso"]
+    if not np.any(bare) or not np.any(torso):
+        raise UnderclothError("no scan point lies near the template's head and hands (or torso): is the "
+                              "registered template aligned with the scan (same units, same frame)?")
+    bare_share = (resp.T @ bare) / mass
     skin = bare_share >= skin_lift * bare.mean()
     skin[np.argmax(resp[bare].sum(0))] = True
-    upper = point_groups["torso"] | point_groups["upper_arms"]
-    up = (resp.T @ upper) / np.maximum(mass, 1e-12)
-    lo = (resp.T @ point_groups["thighs"]) / np.maximum(mass, 1e-12)
+    up = (resp.T @ (torso | point_groups["upper_arms"])) / mass
+    lo = (resp.T @ point_groups["thighs"]) / mass
     garment = np.where(up > lo, UPPER, LOWER)
     garment = np.where(np.maximum(up, lo) < garment_share, FURTHER, garment)
-    return np.where(skin, SKIN, garment).astype(np.int64), shares, names
+    mode_class = np.where(skin, SKIN, garment).astype(np.int64)
+    member = np.eye(len(CLASS_NAMES), dtype=bool)[mode_class]
+    fills_torso = resp[torso].sum(0) / torso.sum() >= shared_share
+    fills_bare = resp[bare].sum(0) / bare.sum() >= shared_share
+    if np.any(mode_class == UPPER):
+        member[:, UPPER] |= skin & fills_torso
+    member[:, SKIN] |= (mode_class == UPPER) & fills_bare
+    return mode_class, member, shares, names
 
 
 def fit_appearance(first_scan, template_vertices: np.ndarray, groups: dict[str, np.ndarray],
-                   spec: dict | None = None) -> Appearance:
+                   spec: dict) -> Appearance:
     """Fit the appearance model on one coloured scan registered by template_vertices (N, 3).
 
     groups: {name: (N,) bool} semantic body groups of the template (keys of
     `toolkit.body.parts.semantic_groups`); spec: the data spec's
-    `segmentation` section (missing keys take DEFAULTS).
+    `segmentation` section.
     """
     from toolkit.geometry import PointIndex
 
-    cfg = {**DEFAULTS, **(spec or {})}
     if first_scan.colors is None:
         raise UnderclothError(f"{first_scan.path}: scan has no colours; an appearance model needs a coloured "
                               "scan (use --all-cloth for uncoloured data)")
-    rng = np.random.default_rng(cfg["seed"])
-    P = first_scan.points.shape[0]
-    take = rng.choice(P, size=min(P, int(cfg["fit_points"])), replace=False)
+    rng = np.random.default_rng(spec["seed"])
+    valid = np.flatnonzero(np.isfinite(first_scan.points).all(1) & np.isfinite(first_scan.colors).all(1))
+    take = rng.choice(valid, size=min(valid.size, int(spec["fit_points"])), replace=False)
     feats = hsv_features(first_scan.colors[take])
-    gm, bic = fit_mixture(feats, int(cfg["max_modes"]), float(cfg["bic_margin"]), int(cfg["seed"]))
+    gm, bic = fit_mixture(feats, int(spec["max_modes"]), float(spec["bic_margin"]), int(spec["seed"]))
     _, nearest = PointIndex(template_vertices).nearest(first_scan.points[take])
-    nearest = np.asarray(nearest).reshape(-1)
     point_groups = {k: np.asarray(v, dtype=bool)[nearest] for k, v in groups.items()}
-    mode_class, shares, names = classify_modes(gm.predict_proba(feats), point_groups,
-                                               float(cfg["skin_lift"]), float(cfg["garment_share"]))
-    app = Appearance(gm.weights_.copy(), gm.means_.copy(), gm.covariances_.copy(), mode_class, bic, shares,
-                     names, float(cfg["point_cost_cap"]))
-    log.info("appearance: %d modes (BIC over k=1..%d), classes %s", app.n_modes, len(bic),
-             json.dumps([CLASS_NAMES[c] for c in mode_class]))
+    mode_class, member, shares, names = classify_modes(
+        gm.predict_proba(feats), point_groups, float(spec["skin_lift"]), float(spec["garment_share"]),
+        float(spec["shared_share"]))
+    app = Appearance(gm.weights_.copy(), gm.means_.copy(), gm.covariances_.copy(), mode_class, member, bic,
+                     shares, names, float(spec["point_cost_cap"]))
+    log.info("appearance of %s: %d modes (BIC over k=1..%d), classes %s%s", first_scan.path, app.n_modes,
+             len(bic), json.dumps([CLASS_NAMES[c] for c in mode_class]),
+             f", {int(app.shared.sum())} shared skin/upper" if app.shared.any() else "")
     return app

@@ -16,7 +16,6 @@ import numpy as np
 from toolkit.segment.appearance import LOWER, SKIN, UPPER
 
 N_CLASSES = 4
-PRIOR_DEFAULTS = {"prefer": 2.0, "forbid": 1000.0}
 WAIST_JOINTS = ("pelvis", "spine1", "left_hip", "right_hip")
 
 
@@ -39,15 +38,14 @@ def prior_from_groups(groups: dict[str, np.ndarray], waist: np.ndarray, prefer: 
     return cost
 
 
-def semantic_prior(model, spec: dict | None = None) -> np.ndarray:
+def semantic_prior(model, spec: dict) -> np.ndarray:
     """Prior costs (N, 4) over labels (skin, upper, lower, further) for the vertices of a BodyModel.
 
-    spec: the data spec's `segmentation` section; keys `prefer` and `forbid`.
+    spec: the data spec's `segmentation` section (keys `prefer`, `forbid`).
     """
     from toolkit.body.parts import part_labels, semantic_groups
 
-    cfg = {**PRIOR_DEFAULTS, **(spec or {})}
     parts = part_labels(model)
     waist_ids = [model.joint_names.index(j) for j in WAIST_JOINTS if j in model.joint_names]
     waist = np.isin(parts, waist_ids)
-    return prior_from_groups(semantic_groups(model), waist, float(cfg["prefer"]), float(cfg["forbid"]))
+    return prior_from_groups(semantic_groups(model), waist, float(spec["prefer"]), float(spec["forbid"]))

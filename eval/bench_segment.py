@@ -1,0 +1,159 @@
+"""Benchmark of skin/garment segmentation on a synthetic dataset: label accuracy, per-class IoU, MRF time (medians).
+
+    python -m eval.bench_segment --data <synthetic root> [--fits <results root>] [--frames 5]
+
+Per sequence: the appearance model is fitted on the first frame, then every
+frame (up to --frames) is segmented with and without the semantic prior and
+compared with the ground-truth labels. The registered template per frame is
+`<fits>/<subject>/<seq>/registration/<seq>.<NNNNNN>.ply`; without --fits the
+ground-truth posed body stands in when it is in the model's topology.
+Errors on hands and feet count the scan points whose nearest template vertex
+is in those groups. Times: the alpha-expansion solve alone and the whole
+per-frame segmentation (nearest vertices, colour costs, solve), medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.segment.appearance import CLASS_NAMES
+
+
+def label_scores(pred: np.ndarray, truth: np.ndarray) -> dict:
+    """Accuracy, skin-vs-cloth accuracy and per-class IoU (classes present in either) of labels (P,) against truth (P,)."""
+    iou = {}
+    for c in np.union1d(np.unique(pred), np.unique(truth)):
+        inter = np.count_nonzero((pred == c) & (truth == c))
+        union = np.count_nonzero((pred == c) | (truth == c))
+        iou[CLASS_NAMES[int(c)]] = inter / union
+    return {"accuracy": float(np.mean(pred == truth)),
+            "skin_cloth_accuracy": float(np.mean((pred == 0) == (truth == 0))), "iou": iou}
+
+
+def template_for(seq, frame: int, fits: str | None) -> np.ndarray:
+    """Registered template (N, 3) in metres of one frame, or the ground-truth posed body standing in for it."""
+    from toolkit.scan import read_mesh
+
+    if fits:
+        path = Path(fits) / seq.subject / seq.name / "registration" / f"{seq.name}.{frame:06d}.ply"
+    else:
+        path = seq.gt_body_path(frame)
+    return read_mesh(path)[0] * seq.dataset.scale, path
+
+
+VARIANTS = {"prior": (True, 1), "no_prior": (False, 1), "prior_refined": (True, None)}
+
+
+def bench_sequence(seq, model, spec: dict, n_frames: int, fits: str | None, refine_k: int,
+                   colour_noise: float = 0.0) -> dict:
+    """Segment the first frames of one sequence in every variant; scores, hand/foot errors and times."""
+    from toolkit.body.parts import semantic_groups
+    from toolkit.geometry import mesh_edges
+    from toolkit.segment.appearance import fit_appearance
+    from toolkit.segment.frame import frame_data, frame_unary, point_labels_from, solve_labels
+    from toolkit.segment.prior import semantic_prior
+
+    groups = semantic_groups(model)
+    extremities = groups["hands"] | groups["feet"]
+    prior = semantic_prior(model, spec)
+    edges = mesh_edges(model.f)
+    margin = float(spec["refine_margin"])
+    appearance = None
+    rows = {name: [] for name in (*VARIANTS, "colour_only")}
+    solve_s, frame_s, extremity_err = [], [], {name: [] for name in VARIANTS}
+    for k, frame in enumerate(seq.frames[:n_frames]):
+        scan = seq.load_scan(frame)
+        if colour_noise > 0:
+            rng = np.random.default_rng(frame)
+            scan.colors = np.clip(scan.colors + rng.normal(0, colour_noise, scan.colors.shape), 0, 1)
+        V, path = template_for(seq, frame, fits)
+        if V.shape[0] != model.n_vertices:
+            raise SystemExit(f"{path}: {V.shape[0]} vertices, not the model's {model.n_vertices}; "
+                             "pass --fits with registration results")
+        truth = seq.gt_labels(frame)[scan.source_index]
+        if k == 0:
+            appearance = fit_appearance(scan, V, groups, spec)
+        t0 = time.perf_counter()
+        data = frame_data(scan, V, appearance, max(refine_k, 1))
+        truth = truth[data.valid]
+        on_extremity = extremities[data.knn[:, 0]]
+        for name, (use_prior, kk) in VARIANTS.items():
+            unary = frame_unary(data, model.n_vertices, prior if use_prior else None, appearance.classes)
+            t1 = time.perf_counter()
+            result = solve_labels(unary, edges, float(spec["pairwise"]))
+            if name == "prior":
+                solve_s.append(time.perf_counter() - t1)
+            pred = appearance.classes[point_labels_from(data, result.labels, kk or refine_k, margin)]
+            if name == "prior":
+                frame_s.append(time.perf_counter() - t0)
+            rows[name].append(label_scores(pred, truth))
+            extremity_err[name].append(float(np.mean(pred[on_extremity] != truth[on_extremity])))
+        rows["colour_only"].append(label_scores(appearance.classes[np.argmin(data.costs, 1)], truth))
+    return {"subject": seq.subject, "sequence": seq.name, "frames": len(rows["prior"]), "modes": appearance.n_modes,
+            "mode_classes": [CLASS_NAMES[c] for c in appearance.mode_class],
+            **{name: _mean_scores(r) for name, r in rows.items()},
+            "hands_feet_error": {k: float(np.mean(v)) for k, v in extremity_err.items()},
+            "solve_s": solve_s, "frame_s": frame_s}
+
+
+def _mean_scores(rows: list[dict]) -> dict:
+    classes = sorted({c for r in rows for c in r["iou"]}, key=CLASS_NAMES.index)
+    return {"accuracy": float(np.mean([r["accuracy"] for r in rows])),
+            "skin_cloth_accuracy": float(np.mean([r["skin_cloth_accuracy"] for r in rows])),
+            "iou": {c: float(np.mean([r["iou"][c] for r in rows if c in r["iou"]])) for c in classes}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from toolkit.body.model import load_model
+    from toolkit.datasets import Dataset
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="dataset root with ground-truth labels (`undercloth synth`)")
+    parser.add_argument("--fits", help="results root holding <subject>/<seq>/registration/")
+    parser.add_argument("--model", help="body model (default: the subject's gender from dataset.json)")
+    parser.add_argument("--frames", type=int, default=5, help="frames per sequence")
+    parser.add_argument("--refine-k", type=int, default=None,
+                        help="k of the prior_refined variant (default: the spec's refine_k, at least 4)")
+    parser.add_argument("--colour-noise", type=float, default=0.0,
+                        help="stress test: add Gaussian noise of this std to every RGB channel (0-1 scale)")
+    parser.add_argument("--json", help="also write the results here")
+    args = parser.parse_args(argv)
+    ds = Dataset(args.data)
+    spec = ds.spec["segmentation"]
+    refine_k = args.refine_k or max(int(spec["refine_k"]), 4)
+    print(f"dataset {args.data} (spec {ds.kind}); templates: "
+          f"{args.fits + ' registration' if args.fits else 'ground-truth posed bodies (stand-in)'}; "
+          f"refined variant k={refine_k}; colour noise {args.colour_noise}")
+    results = []
+    for seq in ds.sequences():
+        model = load_model(args.model or ds.model_name(seq.subject))
+        r = bench_sequence(seq, model, spec, args.frames, args.fits, refine_k, args.colour_noise)
+        results.append(r)
+        print(f"{seq.subject} {seq.name}: {r['frames']} frames, {r['modes']} modes {r['mode_classes']}")
+        for name in (*VARIANTS, "colour_only"):
+            sc = r[name]
+            iou = " ".join(f"{c} {v:.3f}" for c, v in sc["iou"].items())
+            extra = (f"  hands+feet err {100 * r['hands_feet_error'][name]:.2f}%"
+                     if name in r["hands_feet_error"] else "")
+            print(f"  {name:14s} acc {100 * sc['accuracy']:.2f}%  skin/cloth {100 * sc['skin_cloth_accuracy']:.2f}%"
+                  f"  IoU {iou}{extra}")
+        print(f"  median MRF solve {1e3 * np.median(r['solve_s']):.1f} ms, median frame "
+              f"{1e3 * np.median(r['frame_s']):.1f} ms ({model.n_vertices} vertices)")
+    solve = np.concatenate([r["solve_s"] for r in results])
+    means = "  ".join(f"{name} {100 * np.mean([r[name]['accuracy'] for r in results]):.2f}%"
+                      for name in (*VARIANTS, "colour_only"))
+    print(f"all: median MRF solve {1e3 * np.median(solve):.1f} ms over {solve.size} frames "
+          f"(machine shared); mean accuracy {means}")
+    if args.json:
+        from toolkit.io_atomic import write_json
+
+        write_json(args.json, results)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,87 @@
+"""Segment every frame of a sequence from its registered templates; write labels, the appearance model, a preview.
+
+Outputs under `<out>/labels/`: `labels.<NNNNNN>.npy` (one int8 label per scan
+vertex, file order), `vertex_labels.<NNNNNN>.npy` (one per template vertex),
+`appearance.npz` + `appearance.json` (the fitted colour model),
+`labels.<NNNNNN>.png` (the first frame's labelled template, front and back),
+`segment.json` (settings, per-frame label counts and timings).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from toolkit.errors import UnderclothError
+from toolkit.io_atomic import write_json, write_npy
+from toolkit.segment.appearance import CLASS_NAMES, Appearance, fit_appearance
+from toolkit.segment.frame import segment_frame
+
+log = logging.getLogger(__name__)
+
+
+def registered_template(fits_dir: Path, stem: str, frame: int, n_vertices: int, scale: float) -> np.ndarray:
+    """Vertices (N, 3) in metres of the registered template `<fits>/registration/<stem>.<NNNNNN>.ply`."""
+    from toolkit.scan import read_mesh
+
+    path = Path(fits_dir) / "registration" / f"{stem}.{frame:06d}.ply"
+    if not path.is_file():
+        raise UnderclothError(f"{path}: no registered template for frame {frame:06d}; run the registration stage "
+                              "(`undercloth fit`) first or point --fits at its results folder")
+    V, _ = read_mesh(path, require_faces=False)
+    if V.shape[0] != n_vertices:
+        raise UnderclothError(f"{path}: {V.shape[0]} vertices, but the body model has {n_vertices}; "
+                              "pass the model the registration used (--model)")
+    return V * scale
+
+
+def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray) -> None:
+    """Write a PNG of the template V (N, 3), F coloured by vertex_labels (N,), front and back views."""
+    from toolkit.render import label_colors, render_mesh, save_png, tile
+
+    colors = label_colors(vertex_labels)
+    save_png(path, tile([render_mesh(V, F, colors, size=480, view=v) for v in ("front", "back")]))
+
+
+def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_cloth: bool = False,
+                     use_prior: bool = True, frames: list[int] | None = None) -> dict:
+    """Segment the scans of a `toolkit.datasets.Sequence` (all frames, or `frames`) and write `<out_dir>/labels/`.
+
+    fits_dir: the sequence's results folder holding `registration/`; model:
+    the BodyModel the registration used; spec: the data spec's `segmentation`
+    section. The appearance model is fitted on the first frame segmented.
+    Returns the summary written to `segment.json`.
+    """
+    from toolkit.body.parts import semantic_groups
+    from toolkit.geometry import mesh_edges
+    from toolkit.segment.prior import semantic_prior
+
+    frames = list(seq.frames if frames is None else frames)
+    labels_dir = Path(out_dir) / "labels"
+    edges = mesh_edges(model.f)
+    prior = semantic_prior(model, spec) if use_prior else None
+    appearance: Appearance | None = None
+    summary = {"sequence": f"{seq.subject}/{seq.name}", "all_cloth": all_cloth, "prior": use_prior,
+               "settings": spec, "frames": {}}
+    for k, frame in enumerate(tqdm(frames, desc=f"segment {seq.name}", unit="frame")):
+        t0 = time.perf_counter()
+        scan = seq.load_scan(frame)
+        V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
+        if k == 0 and not all_cloth and scan.colors is not None:
+            appearance = fit_appearance(scan, V, semantic_groups(model), spec)
+            appearance.save(labels_dir / "appearance.npz")
+            summary["appearance"] = appearance.to_dict()
+        seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
+        write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
+        write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
+        if k == 0:
+            preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels)
+        counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
+        summary["frames"][f"{frame:06d}"] = {"seconds": time.perf_counter() - t0,
+                                             "points": dict(zip(CLASS_NAMES, map(int, counts)))}
+    write_json(labels_dir / "segment.json", summary)
+    return summary
