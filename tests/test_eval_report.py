@@ -61,3 +61,40 @@ def test_eval_inria_report(tmp_path):
     doc = json.loads((rep / "results.json").read_text())
     curve = doc["landmark_curves"]["detailed"]
     assert curve["share"][-1] == 1.0
+
+
+def perturbed_copies(root, out, offsets_mm):
+    """Write each ground-truth body pushed out along its normals by offsets_mm[method] as that method's result."""
+    from toolkit.datasets import Dataset
+    from toolkit.geometry import vertex_normals
+    from toolkit.scan import read_mesh, write_ply
+
+    for seq in Dataset(root).sequences():
+        for f in seq.frames:
+            path = seq.gt_body_path(f)
+            V, F = read_mesh(path)
+            for method, off in offsets_mm.items():
+                write_ply(out / seq.subject / seq.name / method / path.name, V + off * vertex_normals(V, F), F)
+
+
+@pytest.mark.slow
+def test_eval_on_generated_data(tmp_path):
+    """The generator's BUFF- and INRIA-like layouts, with ground truth copies as methods, through `undercloth eval`."""
+    from toolkit.synth.generate import SynthConfig, generate
+
+    for kind, garments, actions in (("buff", ["shortlong", "shortshort"], ["hips"]), ("inria", ["wide"], ["walk"])):
+        root, out, rep = tmp_path / kind, tmp_path / f"out_{kind}", tmp_path / f"report_{kind}"
+        generate(SynthConfig(out=root, kind=kind, subjects=1, garments=garments, actions=actions, frames=3,
+                             resolution=15000), progress=False)
+        perturbed_copies(root, out, {"detailed": 0.0, "fusion": 2.0, "naive": 6.0})
+        assert main(["eval", str(out), "--gt", str(root), "--out", str(rep)]) == 0
+        doc = json.loads((rep / "results.json").read_text())
+        table = doc["buff_tables"]["forward"]["blocks"][actions[0]]
+        assert table["detailed"]["average"] == pytest.approx(0.0, abs=1e-3)
+        assert 1.8 < table["fusion"]["average"] <= 2.0
+        assert table["fusion"]["average"] < table["naive"]["average"] <= 6.0
+        assert len(list((rep / "heatmaps").glob("*.png"))) == len(garments)
+        if kind == "inria":
+            marks = {m["method"]: m["mean"] for m in doc["landmarks"]}
+            assert marks["detailed"] == pytest.approx(0.0, abs=1e-3)
+            assert marks["detailed"] < marks["fusion"] < marks["naive"]
