@@ -10,9 +10,7 @@ error and the cumulative curve (share of landmarks with error below d mm).
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -23,8 +21,6 @@ from eval.metrics import MM_PER_M
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import PointIndex
-
-log = logging.getLogger(__name__)
 
 
 def correspondence_frames(usable: np.ndarray, n_sets: int) -> np.ndarray:

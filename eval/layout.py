@@ -1,8 +1,7 @@
-"""Where results and ground truth live: method folders of per-frame bodies and the matching ground-truth files.
+"""Where results live: method folders of per-frame bodies, `<out>/<subject>/<garment>_<action>/<method>/<garment>_<action>.<NNNNNN>.ply`.
 
-Results: `<out>/<subject>/<garment>_<action>/<method>/<garment>_<action>.<NNNNNN>.ply`.
-Ground truth: `<root>/ground_truth/<subject>/<garment>_<action>/<garment>_<action>.<NNNNNN>.ply`
-and `markers.npz` beside them. Any folder of per-frame PLY bodies in this layout is a method.
+Any folder of per-frame PLY bodies in this layout is a method (ground truth is
+read through `toolkit.datasets.Dataset`).
 """
 
 from __future__ import annotations
@@ -92,11 +91,11 @@ def select_methods(methods: list[MethodSource], patterns: list[str] | None) -> l
         return methods
     chosen: list[MethodSource] = []
     for pat in patterns:
-        hits = [m for m in methods if fnmatch.fnmatchcase(m.name, pat) and m not in chosen]
+        hits = [m for m in methods if fnmatch.fnmatchcase(m.name, pat)]
         if not hits:
             names = ", ".join(m.name for m in methods) or "none"
             raise UnderclothError(f"--methods {pat}: no such method folder in the results (found: {names})")
-        chosen.extend(hits)
+        chosen.extend(m for m in hits if m not in chosen)
     return chosen
 
 

@@ -8,7 +8,6 @@ table as Markdown and CSV, and `plots/` and `heatmaps/` PNGs.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import platform
 import subprocess
@@ -28,8 +27,6 @@ from eval.metrics import MM_PER_M, surface_error
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.io_atomic import atomic_path, write_json
-
-log = logging.getLogger(__name__)
 
 VERSIONED = ("undercloth", "numpy", "scipy", "open3d-cpu", "open3d", "matplotlib", "scikit-learn", "potpourri3d")
 
@@ -104,8 +101,17 @@ def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) 
             except (OSError, json.JSONDecodeError) as exc:
                 raise UnderclothError(f"{path}: cannot read run.json ({exc}); re-run the sequence or delete the file")
             rows.append({"run": m.label or m.out.name, "subject": subject, "sequence": seq,
-                         "timings": {k: float(v) for k, v in timings.items()}})
+                         "timings": {k: _seconds(v, path, k) for k, v in timings.items()}})
     return rows
+
+
+def _seconds(value, path: Path, stage: str) -> float:
+    """A stage's time in seconds: a number, or the sum of a list of numbers (e.g. one per frame)."""
+    vals = value if isinstance(value, list) else [value]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        raise UnderclothError(f"{path}: timings.{stage} must be seconds (a number or a list of numbers), "
+                              f"got {value!r}; fix or delete the file")
+    return float(sum(vals))
 
 
 def timings_markdown(rows: list[dict]) -> str:

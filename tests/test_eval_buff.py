@@ -60,6 +60,7 @@ def test_discover_select_and_order(tmp_path):
     assert [m.name for m in labelled] == ["allcloth/naive", "allcloth/mine", "allcloth/detailed"]
     chosen = select_methods(discover_methods(out) + labelled, ["allcloth/det*", "detailed"])
     assert [m.name for m in chosen] == ["allcloth/detailed", "detailed"]
+    assert [m.name for m in select_methods(discover_methods(out), ["det*", "detailed"])] == ["detailed"]
     with pytest.raises(UnderclothError, match="nosuch"):
         select_methods(discover_methods(out), ["nosuch"])
     with pytest.raises(UnderclothError, match="results folder not found"):
