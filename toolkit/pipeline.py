@@ -137,7 +137,7 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
         t0 = time.perf_counter()
         init_joints = None
         if joints is not None and prev is None:
-            row = joints[seq.frame_index(frame)] * seq.dataset.scale
+            row = joints[seq.frame_index(frame)]
             init_joints = row if np.isfinite(row).any() else None
         fit = fit_frame(scan, model, labels=None, weights=spec["weights"], init=prev, joints=init_joints,
                         settings=spec["solver"])
