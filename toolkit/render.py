@@ -1,0 +1,183 @@
+"""A small headless ray-cast renderer for meshes with per-vertex colours (previews, heat maps).
+
+Open3D's `RaycastingScene` casts one ray per pixel; colours are interpolated
+with the hit's barycentric coordinates and shaded with a head light. No
+display or GPU is needed. Coordinates may be in any unit (the camera is
+framed on the mesh's bounding box); Y is up and the body faces +Z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+VIEWS = {"front": 0.0, "left": 90.0, "side": 90.0, "back": 180.0, "right": 270.0}
+BACKGROUND = (1.0, 1.0, 1.0)
+
+
+@dataclass
+class RayHits:
+    """Ray-cast results for R rays: t_hit (R,) (inf on a miss), face (R,) int (-1 on a miss),
+    bary (R, 3) barycentric weights of the face's corners, normal (R, 3) unit face normals."""
+
+    t_hit: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    normal: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return np.isfinite(self.t_hit)
+
+
+class RayScene:
+    """A triangle mesh V (N, 3), F (M, 3) prepared once for casting many batches of rays."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(np.ascontiguousarray(V, dtype=np.float32), np.ascontiguousarray(F, dtype=np.uint32))
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+        """First intersections of rays origins (R, 3) + t directions (R, 3) (unit) with the mesh."""
+        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
+        out = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+        t = out["t_hit"].numpy().astype(np.float64)
+        face = out["primitive_ids"].numpy().astype(np.int64)
+        uv = out["primitive_uvs"].numpy().astype(np.float64)
+        face[~np.isfinite(t)] = -1
+        bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+        return RayHits(t_hit=t, face=face, bary=bary, normal=out["primitive_normals"].numpy().astype(np.float64))
+
+
+def cast_rays(V: np.ndarray, F: np.ndarray, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+    """First intersections of rays (R, 3) origins + t directions with the mesh V (N, 3), F (M, 3)."""
+    return RayScene(V, F).cast(origins, directions)
+
+
+def _image_size(size) -> tuple[int, int]:
+    """(width, height) from an int height (width 3/4 of it) or a (width, height) pair."""
+    if np.isscalar(size):
+        return max(1, int(round(0.75 * int(size)))), int(size)
+    w, h = size
+    return int(w), int(h)
+
+
+def view_azimuth(view) -> float:
+    """Camera azimuth in degrees about +Y (0 = in front, on +Z) for a view name or a number."""
+    if isinstance(view, str):
+        if view not in VIEWS:
+            raise ValueError(f"unknown view {view!r}; use one of {', '.join(VIEWS)} or an angle in degrees")
+        return VIEWS[view]
+    return float(view)
+
+
+def camera_rays(V: np.ndarray, size, view="front", fov_deg: float = 30.0, margin: float = 1.08):
+    """Pinhole camera rays (H W, 3) origins and unit directions framing the bounding box of V (N, 3).
+
+    Returns (origins, directions, width, height, eye (3,)).
+    """
+    width, height = _image_size(size)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    center = 0.5 * (lo + hi)
+    az = np.deg2rad(view_azimuth(view))
+    back = np.array([np.sin(az), 0.0, np.cos(az)])
+    right = np.array([np.cos(az), 0.0, -np.sin(az)])
+    up = np.array([0.0, 1.0, 0.0])
+    half = 0.5 * (hi - lo)
+    half_w = abs(half @ np.abs(right)) + 1e-9
+    half_d = abs(half @ np.abs(back))
+    tan_y = np.tan(np.deg2rad(fov_deg) / 2)
+    tan_x = tan_y * width / height
+    dist = margin * max(half[1] / tan_y, half_w / tan_x) + half_d
+    eye = center + dist * back
+    xs = (2 * (np.arange(width) + 0.5) / width - 1) * tan_x
+    ys = (1 - 2 * (np.arange(height) + 0.5) / height) * tan_y
+    gx, gy = np.meshgrid(xs, ys)
+    d = gx.reshape(-1, 1) * right + gy.reshape(-1, 1) * up - back
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.broadcast_to(eye, d.shape).copy(), d, width, height, eye
+
+
+def render_mesh(V: np.ndarray, F: np.ndarray, vertex_colors: np.ndarray | None = None, size=640,
+                view="front", background=BACKGROUND, ambient: float = 0.35) -> np.ndarray:
+    """Render a mesh V (N, 3), F (M, 3) with per-vertex colours (N, 3) in [0, 1] (or uint8;
+    None = light grey) to an (H, W, 3) uint8 image, seen from `view` ('front', 'side' = 'left',
+    'back', 'right', or an azimuth in degrees), shaded by a light at the camera."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if vertex_colors is None:
+        colors = np.full((V.shape[0], 3), 0.75)
+    else:
+        colors = np.asarray(vertex_colors, dtype=np.float64)
+        if colors.max(initial=0.0) > 1.0:
+            colors = colors / 255.0
+    origins, dirs, width, height, _ = camera_rays(V, size, view)
+    image = np.empty((height * width, 3))
+    image[:] = background
+    if F.shape[0]:
+        hits = cast_rays(V, F, origins, dirs)
+        m = hits.hit
+        corners = colors[F[hits.face[m]]]
+        albedo = np.einsum("rk,rkc->rc", hits.bary[m], corners)
+        light = -dirs[m] + np.array([0.0, 0.35, 0.0])
+        light /= np.linalg.norm(light, axis=1, keepdims=True)
+        shade = ambient + (1 - ambient) * np.abs(np.einsum("rc,rc->r", hits.normal[m], light))
+        image[m] = albedo * shade[:, None]
+    return (np.clip(image, 0, 1).reshape(height, width, 3) * 255 + 0.5).astype(np.uint8)
+
+
+def scalar_colors(values: np.ndarray, vmin: float | None = None, vmax: float | None = None,
+                  cmap: str = "viridis", nan_color=(0.6, 0.6, 0.6)) -> np.ndarray:
+    """Per-vertex colours (N, 3) in [0, 1] mapping values (N,) through a matplotlib colour map."""
+    from matplotlib import colormaps
+
+    values = np.asarray(values, dtype=np.float64)
+    finite = np.isfinite(values)
+    lo = np.min(values[finite], initial=0.0) if vmin is None else vmin
+    hi = np.max(values[finite], initial=1.0) if vmax is None else vmax
+    x = np.clip((values - lo) / max(hi - lo, 1e-12), 0, 1)
+    out = colormaps[cmap](np.where(finite, x, 0.0))[:, :3]
+    out[~finite] = nan_color
+    return out
+
+
+def label_colors(labels: np.ndarray, palette=None) -> np.ndarray:
+    """Per-vertex colours (N, 3) for integer labels (N,) (0 skin, 1 upper, 2 lower, 3 further, ...)."""
+    pal = np.asarray(palette if palette is not None else
+                     [(0.93, 0.72, 0.58), (0.20, 0.45, 0.85), (0.25, 0.65, 0.30), (0.85, 0.35, 0.20),
+                      (0.60, 0.30, 0.70), (0.90, 0.80, 0.20)], dtype=np.float64)
+    return pal[np.asarray(labels, dtype=np.int64) % pal.shape[0]]
+
+
+def tile(images: list[np.ndarray], gap: int = 4, background=BACKGROUND) -> np.ndarray:
+    """Place (H, W_i, 3) uint8 images side by side (heights padded to the tallest)."""
+    h = max(im.shape[0] for im in images)
+    fill = (np.asarray(background) * 255).astype(np.uint8)
+    parts = []
+    for i, im in enumerate(images):
+        pad = np.empty((h, im.shape[1], 3), np.uint8)
+        pad[:] = fill
+        pad[:im.shape[0]] = im
+        parts.append(pad)
+        if i + 1 < len(images):
+            g = np.empty((h, gap, 3), np.uint8)
+            g[:] = fill
+            parts.append(g)
+    return np.concatenate(parts, axis=1)
+
+
+def save_png(path: str | Path, image: np.ndarray) -> Path:
+    """Write an (H, W, 3) uint8 image as PNG, atomically; returns the path."""
+    from matplotlib.image import imsave
+
+    from toolkit.io_atomic import atomic_path
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        imsave(tmp, np.asarray(image, dtype=np.uint8), format="png")
+    return path

@@ -1,0 +1,227 @@
+"""Write a synthetic dataset in the project's layout (see DATA-LAYOUT.md) with exact ground truth."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from toolkit.body.lbs import pose_body
+from toolkit.body.model import BodyModel, load_model
+from toolkit.errors import UnderclothError
+from toolkit.io_atomic import write_json, write_npy, write_npz
+from toolkit.synth.garments import GARMENTS, LAG_TAU_S, clothed_surface, make_outfit
+from toolkit.synth.markers import occlusion_mask, place_markers
+from toolkit.synth.motion import ACTIONS, J, action_trajectory
+from toolkit.synth.scanner import ScannerSettings, hole_model, ring_cameras, scan
+from toolkit.synth.subject import Rig, Subject, build_rig, make_subject
+
+log = logging.getLogger(__name__)
+
+KINDS = ("buff", "inria")
+UNITS_SCALE = {"mm": 1000.0, "m": 1.0}
+INIT_JOINT_NOISE_M = 0.005
+VISIBLE_FRACTION = 0.76
+PATCH_CELL_EDGES = 1.8
+CLUSTER_CELL_EDGES = np.array([0.5, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.5, 3.5])
+CLUSTER_KEPT = np.array([1.0, 0.77, 0.68, 0.59, 0.51, 0.44, 0.38, 0.32, 0.23, 0.12])
+
+
+@dataclass
+class SynthConfig:
+    """Generator settings. garments/actions None = the kind's defaults (its data spec's actions);
+    frames None = seconds x fps (fps and units from the data spec); resolution = target scan
+    vertices; skin_like: 'auto' (every third subject's upper garment has a skin-like colour), 'all'
+    or 'none'; models: gender -> model name or path."""
+
+    out: Path
+    kind: str = "buff"
+    subjects: int = 1
+    garments: list[str] | None = None
+    actions: list[str] | None = None
+    frames: int | None = None
+    seconds: float = 2.0
+    resolution: int = 100_000
+    seed: int = 0
+    skin_like: str = "auto"
+    noise_mm: float = 1.0
+    start_frame: int = 1
+    models: dict = field(default_factory=dict)
+
+
+def _check(cfg: SynthConfig) -> None:
+    if cfg.kind not in KINDS:
+        raise UnderclothError(f"{cfg.out}: unknown dataset kind {cfg.kind!r}; use buff or inria")
+    known_g = GARMENTS["buff"] + GARMENTS["inria"]
+    for g in cfg.garments or ():
+        if g not in known_g:
+            raise UnderclothError(f"{cfg.out}: unknown synthetic garment {g!r}; choose from {', '.join(known_g)}")
+    for a in cfg.actions or ():
+        if a not in ACTIONS:
+            raise UnderclothError(f"{cfg.out}: unknown synthetic action {a!r}; choose from {', '.join(ACTIONS)}")
+    if cfg.skin_like not in ("auto", "all", "none"):
+        raise UnderclothError(f"{cfg.out}: skin_like must be auto, all or none, got {cfg.skin_like!r}")
+    if cfg.subjects < 1 or cfg.resolution < 1000 or (cfg.frames is not None and cfg.frames < 1):
+        raise UnderclothError(f"{cfg.out}: need at least 1 subject, 1 frame and a resolution >= 1000")
+
+
+def subdivision_level(n_base: int, resolution: int) -> int:
+    """Edge-split level so the visible part of the subdivided body has about `resolution` vertices."""
+    return max(1, int(np.ceil(np.sqrt(resolution / (VISIBLE_FRACTION * n_base)))))
+
+
+def cluster_cell(n_fine: int, edge: float, resolution: int) -> float:
+    """Vertex-clustering cell (m, 0 = none) that brings the visible part of an n_fine-vertex surface
+    with median edge `edge` (m) to about `resolution` vertices (measured kept fractions per cell size)."""
+    ratio = resolution / (VISIBLE_FRACTION * n_fine)
+    if ratio >= 0.97:
+        return 0.0
+    return float(np.interp(ratio, CLUSTER_KEPT[::-1], CLUSTER_CELL_EDGES[::-1])) * edge
+
+
+def gender_of(index: int) -> str:
+    """Genders alternate female, male, ..."""
+    return ("female", "male")[index % 2]
+
+
+def _write_ply(path: Path, V, F, colors=None) -> None:
+    from toolkit.scan import write_ply
+
+    write_ply(path, np.asarray(V, dtype=np.float32), faces=F, colors=colors)
+
+
+@dataclass
+class SequencePlan:
+    """Everything needed to render one sequence's frames."""
+
+    subject: Subject
+    rig: Rig
+    model: BodyModel
+    code: str
+    action: str
+    seed: tuple
+
+
+def _posed_track(model: BodyModel, subject: Subject, pose: np.ndarray, trans: np.ndarray, fps: float):
+    """Posed ground-truth bodies (T, N, 3), joints (T, 24, 3) with the feet kept on the floor (y = 0),
+    and their lagged copies (exponential smoothing with time constant LAG_TAU_S)."""
+    verts, joints = [], []
+    for p, tr in zip(pose, trans):
+        posed = pose_body(model, p, tr, beta=subject.beta, template=subject.template)
+        verts.append(posed.vertices)
+        joints.append(posed.joints)
+    verts, joints = np.stack(verts), np.stack(joints)
+    floor = verts[:, :, 1].min(axis=1)
+    verts[:, :, 1] -= floor[:, None]
+    joints[:, :, 1] -= floor[:, None]
+    alpha = 1 - np.exp(-1.0 / (fps * LAG_TAU_S))
+    lag_v, lag_j = verts.copy(), joints.copy()
+    for k in range(1, verts.shape[0]):
+        lag_v[k] = lag_v[k - 1] + alpha * (verts[k] - lag_v[k - 1])
+        lag_j[k] = lag_j[k - 1] + alpha * (joints[k] - lag_j[k - 1])
+    return verts, joints, lag_v, lag_j
+
+
+def _spin_rates(pose: np.ndarray, fps: float) -> np.ndarray:
+    """Root angular speed (T,) rad/s."""
+    R = Rotation.from_rotvec(pose[:, 0])
+    if len(R) < 2:
+        return np.zeros(len(R))
+    d = (R[1:] * R[:-1].inv()).magnitude() * fps
+    return np.concatenate([d[:1], d])
+
+
+def generate_sequence(cfg: SynthConfig, spec: dict, plan: SequencePlan, root: Path, progress: bool = True) -> dict:
+    """Write one sequence's scans, ground-truth bodies, labels (and markers, initial joints for
+    INRIA-like data); returns a summary (frames, mean scan vertices, seconds)."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(list(plan.seed))
+    subject, rig, model = plan.subject, plan.rig, plan.model
+    scale = UNITS_SCALE[spec["units"]]
+    fps = float(spec["fps"])
+    n_frames = cfg.frames if cfg.frames is not None else max(1, int(round(cfg.seconds * fps)))
+    sid = subject.name
+    index = int(sid) - 1 if sid.isdigit() else 0
+    skin_like = cfg.skin_like == "all" or (cfg.skin_like == "auto" and index % 3 == 2)
+    outfit = make_outfit(plan.code, rig, subject, rng, skin_like)
+    pose, trans = action_trajectory(plan.action, n_frames, fps, rng, rig.joints)
+    verts, joints, lag_v, lag_j = _posed_track(model, subject, pose, trans, fps)
+    spin = _spin_rates(pose, fps)
+    hole = hole_model(rig, rng)
+    edge = np.median(np.linalg.norm(rig.rest[rig.faces[:, 0]] - rig.rest[rig.faces[:, 1]], axis=1))
+    cell = cluster_cell(rig.n_fine, edge, cfg.resolution)
+    settings = ScannerSettings(noise_m=cfg.noise_mm / 1000.0, colour=bool(spec["colour"]),
+                               cameras=ring_cameras(8, rng), cell_m=cell, patch_cell_m=PATCH_CELL_EDGES * max(edge, cell))
+    seq = f"{plan.code}_{plan.action}"
+    sdir = root / "sequences" / sid / seq
+    gdir = root / "ground_truth" / sid / seq
+    counts = []
+    frames = range(n_frames)
+    for k in tqdm(frames, desc=f"{sid}/{seq}", unit="frame", disable=not progress, leave=False):
+        t = k / fps
+        surf = clothed_surface(rig, outfit, verts[k], lag_v[k], pose[k], joints[k, J["pelvis"]],
+                               lag_j[k, J["pelvis"]], t, spin[k])
+        frame = scan(surf, rig, hole, settings, rng, t)
+        num = f"{cfg.start_frame + k:06d}"
+        _write_ply(sdir / f"{seq}.{num}.ply", frame.vertices * scale, frame.faces, frame.colors)
+        _write_ply(gdir / f"{seq}.{num}.ply", verts[k] * scale, model.f)
+        write_npy(gdir / f"labels.{num}.npy", frame.labels.astype(np.int8))
+        counts.append(frame.vertices.shape[0])
+    if cfg.kind == "inria":
+        idx, names = place_markers(subject.template, rig.joints, model.weights)
+        pos = verts[:, idx] * scale
+        pos[occlusion_mask(n_frames, idx.size, fps, rng)] = np.nan
+        write_npz(gdir / "markers.npz", positions=pos, names=names)
+        noisy = joints + rng.normal(0, INIT_JOINT_NOISE_M, joints.shape)
+        write_npz(sdir / "init_joints.npz", positions=noisy * scale)
+    return {"subject": sid, "sequence": seq, "frames": n_frames, "scan_vertices_mean": float(np.mean(counts)),
+            "scan_vertices_min": int(np.min(counts)), "scan_vertices_max": int(np.max(counts)),
+            "seconds": time.perf_counter() - t0}
+
+
+def prepare_subject(cfg: SynthConfig, index: int, cache: dict) -> tuple[Subject, Rig, BodyModel]:
+    """Create subject `index` (name 00001, 00002, ...) with its body model and subdivided rig."""
+    gender = gender_of(index)
+    name = cfg.models.get(gender, gender)
+    if name not in cache:
+        cache[name] = load_model(name)
+    model = cache[name]
+    rng = np.random.default_rng([cfg.seed, index])
+    subject = make_subject(model, f"{index + 1:05d}", gender, rng)
+    rig = build_rig(model, subject, subdivision_level(model.n_vertices, cfg.resolution))
+    return subject, rig, model
+
+
+def generate(cfg: SynthConfig, progress: bool = True) -> list[dict]:
+    """Write the whole dataset: dataset.json, per subject the rest-pose ground truth, and every
+    garment x action sequence. Returns per-sequence summaries."""
+    from toolkit.specs import load_spec
+
+    _check(cfg)
+    spec = load_spec(cfg.kind)
+    root = Path(cfg.out)
+    garments = cfg.garments or list(GARMENTS[cfg.kind])
+    actions = cfg.actions or [a for a in spec["actions"] if a in ACTIONS]
+    cache: dict = {}
+    summaries = []
+    subjects = {}
+    for i in range(cfg.subjects):
+        subject, rig, model = prepare_subject(cfg, i, cache)
+        subjects[subject.name] = {"gender": subject.gender}
+        _write_ply(root / "ground_truth" / subject.name / f"{subject.name}_minimal.ply",
+                   subject.template * UNITS_SCALE[spec["units"]], model.f)
+        for gi, code in enumerate(garments):
+            for ai, action in enumerate(actions):
+                plan = SequencePlan(subject, rig, model, code, action, (cfg.seed, i, gi, ai, 1))
+                summary = generate_sequence(cfg, spec, plan, root, progress)
+                log.info("%s/%s_%s: %d frames, %.0f scan vertices on average, %.1f s", subject.name, code,
+                         action, summary["frames"], summary["scan_vertices_mean"], summary["seconds"])
+                summaries.append(summary)
+    fps = spec["fps"]
+    write_json(root / "dataset.json", {"kind": cfg.kind, "units": spec["units"], "fps": fps, "subjects": subjects})
+    return summaries

@@ -1,0 +1,182 @@
+"""The simulated scanner: what cameras around the capture volume see of the clothed surface, with
+holes (soles, armpits, crotch, top of head, random patches), varying density, noise and shading."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.render import RayScene
+from toolkit.synth.fields import WaveField, wave_field
+from toolkit.synth.garments import Surface
+from toolkit.synth.mesh import cluster_majority, cluster_mean, cluster_vertices
+from toolkit.synth.motion import J
+from toolkit.synth.subject import Rig
+
+CAMERA_RADIUS_M = 3.2
+CAMERA_HEIGHTS_M = (0.6, 1.6)
+MIN_COS = 0.12
+VISIBLE_EPS_M = 0.003
+LIGHTS = np.array([[0.4, 0.6, 0.7], [-0.6, 0.3, 0.5], [0.0, 0.2, -1.0]])
+LIGHT_WEIGHTS = np.array([0.55, 0.3, 0.25])
+
+
+@dataclass
+class ScannerSettings:
+    """Scanner parameters: noise_m (normal noise sigma, m), cell_m (clustering cell, m, 0 = none),
+    patch_cell_m (larger cell in low-density patches), colour (bool), n_patches (max random holes a
+    frame), cameras (K, 3) positions (m)."""
+
+    noise_m: float = 0.001
+    cell_m: float = 0.0
+    patch_cell_m: float = 0.0
+    colour: bool = True
+    n_patches: int = 6
+    cameras: np.ndarray | None = None
+
+
+def ring_cameras(n_around: int = 8, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Camera positions (2 n_around, 3): rings at two heights around the capture volume's centre."""
+    off = 0.0 if rng is None else rng.uniform(0, 2 * np.pi / n_around)
+    cams = []
+    for i, h in enumerate(CAMERA_HEIGHTS_M):
+        a = off + (np.arange(n_around) + 0.5 * i) * 2 * np.pi / n_around
+        cams.append(np.stack([CAMERA_RADIUS_M * np.sin(a), np.full(n_around, h), CAMERA_RADIUS_M * np.cos(a)], 1))
+    return np.concatenate(cams)
+
+
+def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """Vertices (V,) bool seen by a camera that they face (cos > MIN_COS) with nothing in between.
+    Each candidate is tried against its best-facing camera first, then the next best, `rounds` times."""
+    V, n = surface.vertices, surface.normals
+    idx = np.flatnonzero(candidates)
+    v, nv = V[idx].astype(np.float32), n[idx].astype(np.float32)
+    cams = cameras.astype(np.float32)
+    rel_sq = (np.einsum("nk,nk->n", v, v)[:, None] - 2 * v @ cams.T + np.einsum("kc,kc->k", cams, cams)[None])
+    inv = 1.0 / np.sqrt(np.maximum(rel_sq, 1e-12))
+    cos = (nv @ cams.T - np.einsum("nk,nk->n", v, nv)[:, None]) * inv
+    seen = np.zeros(V.shape[0], bool)
+    todo = np.arange(idx.size)
+    scene = RayScene(V, surface.faces)
+    for _ in range(min(rounds, cameras.shape[0])):
+        cam = np.argmax(cos[todo], axis=1)
+        ok = cos[todo, cam] > MIN_COS
+        todo, cam = todo[ok], cam[ok]
+        if todo.size == 0:
+            break
+        origin = cameras[cam]
+        dist = 1.0 / inv[todo, cam].astype(np.float64)
+        d = (V[idx[todo]] - origin) / dist[:, None]
+        hit = scene.cast(origin, d).t_hit >= dist - VISIBLE_EPS_M
+        seen[idx[todo[hit]]] = True
+        cos[todo, cam] = -1.0
+        todo = todo[~hit]
+    return seen
+
+
+@dataclass
+class HoleModel:
+    """Fixed hole regions of a subject's fine body (armpits, crotch) and a patch field for
+    time-varying holes."""
+
+    static: np.ndarray
+    patches: WaveField
+    patch_basis: tuple
+
+
+def hole_model(rig: Rig, rng: np.random.Generator) -> HoleModel:
+    """Armpit and crotch discs on the rest body (radius 4-6 cm)."""
+    j = rig.joints
+    centers = [j[J["left_shoulder"]] + [-0.02, -0.07, -0.01], j[J["right_shoulder"]] + [0.02, -0.07, -0.01],
+               0.5 * (j[J["left_hip"]] + j[J["right_hip"]]) + [0.0, -0.07, 0.0]]
+    static = np.zeros(rig.n_fine, bool)
+    for c in centers:
+        static |= np.linalg.norm(rig.rest - c, axis=1) < rng.uniform(0.04, 0.06)
+    patches = wave_field(rng, 6, (0.3, 0.6), speed=1.0)
+    return HoleModel(static=static, patches=patches, patch_basis=patches.basis(rig.rest))
+
+
+def holes(surface: Surface, rig: Rig, model: HoleModel, rng: np.random.Generator, n_patches: int) -> np.ndarray:
+    """Vertices (V,) bool removed as holes this frame: soles, top of head, armpits, crotch, patches."""
+    V, n = surface.vertices, surface.normals
+    out = np.zeros(V.shape[0], bool)
+    nf = rig.n_fine
+    out[:nf] |= rig.feet & (n[:nf, 1] < -0.4)
+    out[:nf] |= rig.head & (n[:nf, 1] > rng.uniform(0.55, 0.8))
+    out[:nf] |= model.static
+    count = int(rng.integers(1, n_patches + 1)) if n_patches > 0 else 0
+    for c in V[rng.integers(0, V.shape[0], size=count)]:
+        out |= np.linalg.norm(V - c, axis=1) < rng.uniform(0.012, 0.045)
+    return out
+
+
+def hsv_to_rgb(hsv: np.ndarray) -> np.ndarray:
+    """Convert colours (N, 3) from HSV to RGB, all in [0, 1]."""
+    h = (hsv[:, 0] % 1.0)[:, None] * 6
+    s, v = np.clip(hsv[:, 1:2], 0, 1), np.clip(hsv[:, 2:3], 0, 1)
+    k = (np.array([5.0, 3.0, 1.0]) + h) % 6
+    return v - v * s * np.clip(np.minimum(k, 4 - k), 0, 1)
+
+
+def shade(albedo_hsv: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """RGB colours (N, 3) in [0, 1]: albedo lit by fixed studio lights plus illumination noise in HSV
+    (per-vertex value and saturation jitter, a small hue jitter, a per-frame gain)."""
+    L = LIGHTS / np.linalg.norm(LIGHTS, axis=1, keepdims=True)
+    lit = 0.38 + np.clip(normals @ L.T, 0, None) @ LIGHT_WEIGHTS
+    hsv = albedo_hsv.copy()
+    m = hsv.shape[0]
+    hsv[:, 0] += rng.normal(0, 0.006, m)
+    hsv[:, 1] *= 1 + rng.normal(0, 0.04, m)
+    hsv[:, 2] *= lit * rng.uniform(0.93, 1.07) * (1 + rng.normal(0, 0.035, m))
+    return hsv_to_rgb(hsv)
+
+
+@dataclass
+class ScanFrame:
+    """One simulated scan: vertices (P, 3) m, faces (M, 3), labels (P,), colours (P, 3) in [0, 1] or None."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    labels: np.ndarray
+    colors: np.ndarray | None
+
+
+def _submesh(F: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (K,) of kept vertices that are used by a fully kept face, and those faces (M', 3)
+    renumbered to 0..K-1."""
+    inside = keep[F].all(axis=1)
+    used = np.zeros(keep.shape[0], bool)
+    used[F[inside].reshape(-1)] = True
+    idx = np.flatnonzero(used)
+    remap = np.full(keep.shape[0], -1, np.int64)
+    remap[idx] = np.arange(idx.size)
+    return idx, remap[F[inside]]
+
+
+def scan(surface: Surface, rig: Rig, hole: HoleModel, settings: ScannerSettings, rng: np.random.Generator,
+         t: float) -> ScanFrame:
+    """Scan the clothed surface: visible vertices minus holes, vertex-clustered with a cell size that
+    varies over the body (and frame), noisy along the normals, shaded colours (if enabled)."""
+    gone = surface.hidden | holes(surface, rig, hole, rng, settings.n_patches)
+    idx, F = _submesh(surface.faces, visible(surface, settings.cameras, ~gone))
+    V, n, labels = surface.vertices[idx], surface.normals[idx], surface.labels[idx]
+    colors = shade(surface.albedo[idx], n, rng) if settings.colour else None
+    if settings.cell_m > 0 or settings.patch_cell_m > 0:
+        field = np.zeros(surface.vertices.shape[0])
+        field[:rig.n_fine] = hole.patches.at(hole.patch_basis, t)
+        coarse = field[idx] > 1.0
+        cell = np.where(coarse, settings.patch_cell_m, settings.cell_m) * rng.uniform(0.92, 1.08)
+        cluster, nc, F = cluster_vertices(V, F, cell)
+        mean = cluster_mean(cluster, nc, np.concatenate([V, n] + ([colors] if colors is not None else []), axis=1))
+        V, n = mean[:, :3], mean[:, 3:6]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        colors = mean[:, 6:] if colors is not None else None
+        labels = cluster_majority(cluster, nc, labels, 4)
+        idx, F = _submesh(F, np.ones(nc, bool))
+        V, n, labels = V[idx], n[idx], labels[idx]
+        colors = colors[idx] if colors is not None else None
+    tangent = rng.normal(0, 0.3 * settings.noise_m, V.shape)
+    tangent -= np.einsum("nk,nk->n", tangent, n)[:, None] * n
+    V = V + n * rng.normal(0, settings.noise_m, V.shape[0])[:, None] + tangent
+    return ScanFrame(vertices=V, faces=F, labels=labels.astype(np.int64), colors=colors)
