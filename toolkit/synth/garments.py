@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolkit.synth.fields import WaveField, wave_field
-from toolkit.synth.mesh import NormalOperator, distance_from
+from toolkit.synth.mesh import NormalOperator, adjacency, distance_from
 from toolkit.synth.motion import J
 from toolkit.synth.subject import Rig, Subject
 
@@ -250,7 +250,7 @@ def make_outfit(code: str, rig: Rig, subject: Subject, rng: np.random.Generator,
 class Surface:
     """The clothed person at one instant: vertices (V, 3), faces (M, 3), unit normals (V, 3), labels
     (V,), albedo HSV (V, 3), hidden (V,) bool (covered by a tube, never scanned), body (V,) bool
-    (vertex of the subdivided body, the rest belong to tubes)."""
+    (vertex of the subdivided body, the rest belong to tubes), adjacency (V, V) sparse 0/1 edges."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -259,6 +259,7 @@ class Surface:
     albedo: np.ndarray
     hidden: np.ndarray
     body: np.ndarray
+    adjacency: object = None
 
 
 FOLD_JOINTS = ("left_elbow", "right_elbow", "left_knee", "right_knee")
@@ -372,15 +373,14 @@ def clothed_surface(rig: Rig, outfit: Outfit, posed_base: np.ndarray, lagged_bas
         offset += tv.shape[0]
     V = np.concatenate(parts_v)
     F = np.concatenate(parts_f)
-    if not outfit.tubes:
-        normals = rig.fine_normals(V)
-    else:
-        if V.shape[0] not in outfit.normal_ops:
-            outfit.normal_ops[V.shape[0]] = NormalOperator(F, V.shape[0])
-        normals = outfit.normal_ops[V.shape[0]](V)
+    if V.shape[0] not in outfit.normal_ops:
+        outfit.normal_ops[V.shape[0]] = (NormalOperator(F, V.shape[0]) if outfit.tubes else rig.fine_normals,
+                                         adjacency(F, V.shape[0]))
+    normal_op, adj = outfit.normal_ops[V.shape[0]]
+    normals = normal_op(V)
     is_body = np.zeros(V.shape[0], bool)
     is_body[:rig.n_fine] = True
     hidden_all = np.zeros(V.shape[0], bool)
     hidden_all[:rig.n_fine] = hidden
     return Surface(vertices=V, faces=F, normals=normals, labels=np.concatenate(parts_l),
-                   albedo=np.concatenate(parts_a), hidden=hidden_all, body=is_body)
+                   albedo=np.concatenate(parts_a), hidden=hidden_all, body=is_body, adjacency=adj)

@@ -96,6 +96,15 @@ def distance_from(graph: sp.csr_matrix, sources: np.ndarray, limit: float) -> np
     return np.minimum(d, limit)
 
 
+def adjacency(F: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+    """Symmetric 0/1 vertex adjacency (N, N) float32 of the mesh edges of F (M, 3)."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(e.shape[0], np.float32), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
+    A = (A + A.T).tocsr()
+    A.data[:] = 1.0
+    return A
+
+
 def smooth_vertex_field(F: np.ndarray, n_vertices: int, values: np.ndarray, iterations: int) -> np.ndarray:
     """Average a per-vertex field (N, ...) over one-ring neighbourhoods `iterations` times."""
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
@@ -111,26 +120,30 @@ def smooth_vertex_field(F: np.ndarray, n_vertices: int, values: np.ndarray, iter
 def cluster_vertices(V: np.ndarray, F: np.ndarray, cell: np.ndarray):
     """Vertex clustering with a per-vertex cell size (N,) (0 = the vertex stays on its own): vertices
     whose cells (and sizes) coincide merge into their mean. Returns (cluster (N,) index of each
-    vertex's cluster, numbered in order of first vertex, n_clusters, faces (M', 3) of the clustered
-    mesh with degenerate and repeated faces removed)."""
+    vertex's cluster, n_clusters, faces (M', 3) of the clustered mesh with degenerate and repeated
+    faces removed)."""
     n = V.shape[0]
-    levels, level = np.unique(cell, return_inverse=True)
-    size = np.where(levels[level] > 0, levels[level], 1.0)
-    q = np.floor(V / size[:, None]).astype(np.int64)
+    merge = np.flatnonzero(cell > 0)
+    cluster = np.arange(n)
+    if merge.size == 0:
+        return cluster, n, F
+    levels, level = np.unique(cell[merge], return_inverse=True)
+    q = np.floor(V[merge] / levels[level][:, None]).astype(np.int64)
     q -= q.min(axis=0)
     key = ((level.astype(np.int64) * (1 << 20) + q[:, 0]) * (1 << 20) + q[:, 1]) * (1 << 20) + q[:, 2]
-    key = np.where(levels[level] > 0, key, -1 - np.arange(n))
-    _, first, cluster = np.unique(key, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    cluster = rank[cluster.reshape(-1)]
+    _, inverse = np.unique(key, return_inverse=True)
+    alone = np.flatnonzero(cell <= 0)
+    cluster[alone] = np.arange(alone.size)
+    cluster[merge] = alone.size + inverse.reshape(-1)
+    m = alone.size + int(inverse.max()) + 1
+    touched = np.zeros(n, bool)
+    touched[merge] = True
     f = cluster[F]
-    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
-    m = order.size
-    canon = np.sort(f, axis=1)
+    good = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    near = good & touched[F].any(axis=1)
+    canon = np.sort(f[near], axis=1)
     _, keep = np.unique((canon[:, 0] * m + canon[:, 1]) * m + canon[:, 2], return_index=True)
-    return cluster, m, f[np.sort(keep)]
+    return cluster, m, np.concatenate([f[good & ~near], f[near][np.sort(keep)]])
 
 
 def cluster_mean(cluster: np.ndarray, n_clusters: int, values: np.ndarray) -> np.ndarray:

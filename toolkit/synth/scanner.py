@@ -46,19 +46,17 @@ def ring_cameras(n_around: int = 8, rng: np.random.Generator | None = None) -> n
     return np.concatenate(cams)
 
 
-def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, rounds: int = 3) -> np.ndarray:
-    """Vertices (V,) bool seen by a camera that they face (cos > MIN_COS) with nothing in between.
-    Each candidate is tried against its best-facing camera first, then the next best, `rounds` times."""
-    V, n = surface.vertices, surface.normals
-    idx = np.flatnonzero(candidates)
+def _cast_visible(V: np.ndarray, n: np.ndarray, scene: RayScene, cameras: np.ndarray, idx: np.ndarray,
+                  rounds: int) -> np.ndarray:
+    """Which of the vertices idx (K,) are seen: each is tried against its best-facing camera first,
+    then the next best, `rounds` times; returns (K,) bool."""
     v, nv = V[idx].astype(np.float32), n[idx].astype(np.float32)
     cams = cameras.astype(np.float32)
     rel_sq = (np.einsum("nk,nk->n", v, v)[:, None] - 2 * v @ cams.T + np.einsum("kc,kc->k", cams, cams)[None])
     inv = 1.0 / np.sqrt(np.maximum(rel_sq, 1e-12))
     cos = (nv @ cams.T - np.einsum("nk,nk->n", v, nv)[:, None]) * inv
-    seen = np.zeros(V.shape[0], bool)
+    seen = np.zeros(idx.size, bool)
     todo = np.arange(idx.size)
-    scene = RayScene(V, surface.faces)
     for _ in range(min(rounds, cameras.shape[0])):
         cam = np.argmax(cos[todo], axis=1)
         ok = cos[todo, cam] > MIN_COS
@@ -69,9 +67,29 @@ def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, round
         dist = 1.0 / inv[todo, cam].astype(np.float64)
         d = (V[idx[todo]] - origin) / dist[:, None]
         hit = scene.cast(origin, d).t_hit >= dist - VISIBLE_EPS_M
-        seen[idx[todo[hit]]] = True
+        seen[todo[hit]] = True
         cos[todo, cam] = -1.0
         todo = todo[~hit]
+    return seen
+
+
+def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """Vertices (V,) bool seen by a camera that they face (cos > MIN_COS) with nothing in between.
+    Rays are cast for a fixed pseudo-random third of the candidates; the others take the majority
+    of their probed neighbours (or are cast themselves when they have none)."""
+    V, n, A = surface.vertices, surface.normals, surface.adjacency
+    scene = RayScene(V, surface.faces)
+    i = np.arange(V.shape[0], dtype=np.int64)
+    probe = candidates & (((i * 2654435761) >> 7) % 3 == 0)
+    seen = np.zeros(V.shape[0], bool)
+    pidx = np.flatnonzero(probe)
+    seen[pidx] = _cast_visible(V, n, scene, cameras, pidx, rounds)
+    tested = A @ probe.astype(np.float32)
+    vis = A @ seen.astype(np.float32)
+    rest = candidates & ~probe
+    seen |= rest & (tested > 0) & (vis >= 0.5 * tested)
+    lone = np.flatnonzero(rest & (tested == 0))
+    seen[lone] = _cast_visible(V, n, scene, cameras, lone, rounds)
     return seen
 
 
@@ -107,7 +125,8 @@ def holes(surface: Surface, rig: Rig, model: HoleModel, rng: np.random.Generator
     out[:nf] |= model.static
     count = int(rng.integers(1, n_patches + 1)) if n_patches > 0 else 0
     for c in V[rng.integers(0, V.shape[0], size=count)]:
-        out |= np.linalg.norm(V - c, axis=1) < rng.uniform(0.012, 0.045)
+        d = V - c
+        out |= np.einsum("nk,nk->n", d, d) < rng.uniform(0.012, 0.045) ** 2
     return out
 
 
@@ -124,11 +143,11 @@ def shade(albedo_hsv: np.ndarray, normals: np.ndarray, rng: np.random.Generator)
     (per-vertex value and saturation jitter, a small hue jitter, a per-frame gain)."""
     L = LIGHTS / np.linalg.norm(LIGHTS, axis=1, keepdims=True)
     lit = 0.38 + np.clip(normals @ L.T, 0, None) @ LIGHT_WEIGHTS
-    hsv = albedo_hsv.copy()
-    m = hsv.shape[0]
-    hsv[:, 0] += rng.normal(0, 0.006, m)
-    hsv[:, 1] *= 1 + rng.normal(0, 0.04, m)
-    hsv[:, 2] *= lit * rng.uniform(0.93, 1.07) * (1 + rng.normal(0, 0.035, m))
+    jitter = rng.standard_normal((albedo_hsv.shape[0], 3), dtype=np.float32) * np.float32([0.006, 0.04, 0.035])
+    hsv = np.empty_like(albedo_hsv)
+    hsv[:, 0] = albedo_hsv[:, 0] + jitter[:, 0]
+    hsv[:, 1] = albedo_hsv[:, 1] * (1 + jitter[:, 1])
+    hsv[:, 2] = albedo_hsv[:, 2] * lit * rng.uniform(0.93, 1.07) * (1 + jitter[:, 2])
     return hsv_to_rgb(hsv)
 
 
