@@ -48,8 +48,23 @@ def template_for(seq, frame: int, fits: str | None) -> np.ndarray:
 VARIANTS = {"prior": (True, 1), "no_prior": (False, 1), "prior_refined": (True, None)}
 
 
+def degrade_colours(scan, V: np.ndarray, extremities: np.ndarray, noise: float, extremity_noise: float,
+                    seed: int) -> None:
+    """Stress test: Gaussian RGB noise on every point, and on points nearest to hand/foot vertices extra noise
+    and a random darkening (shadowed, poorly captured extremities), in place on scan.colors (P, 3)."""
+    from toolkit.geometry import PointIndex
+
+    rng = np.random.default_rng(seed)
+    c = scan.colors + rng.normal(0, noise, scan.colors.shape)
+    if extremity_noise > 0:
+        ext = extremities[PointIndex(V).nearest(scan.points)[1]]
+        shade = rng.uniform(0.4, 1.0, (int(ext.sum()), 1))
+        c[ext] = c[ext] * shade + rng.normal(0, extremity_noise, (int(ext.sum()), 3))
+    scan.colors = np.clip(c, 0, 1)
+
+
 def bench_sequence(seq, model, spec: dict, n_frames: int, fits: str | None, refine_k: int,
-                   colour_noise: float = 0.0) -> dict:
+                   colour_noise: float = 0.0, extremity_noise: float = 0.0) -> dict:
     """Segment the first frames of one sequence in every variant; scores, hand/foot errors and times."""
     from toolkit.body.parts import semantic_groups
     from toolkit.geometry import mesh_edges
@@ -59,28 +74,29 @@ def bench_sequence(seq, model, spec: dict, n_frames: int, fits: str | None, refi
 
     groups = semantic_groups(model)
     extremities = groups["hands"] | groups["feet"]
+    parts = {"hands": groups["hands"], "feet": groups["feet"]}
     prior = semantic_prior(model, spec)
     edges = mesh_edges(model.f)
     margin = float(spec["refine_margin"])
     appearance = None
     rows = {name: [] for name in (*VARIANTS, "colour_only")}
-    solve_s, frame_s, extremity_err = [], [], {name: [] for name in VARIANTS}
+    solve_s, frame_s = [], []
+    part_err = {name: {p: [] for p in parts} for name in VARIANTS}
     for k, frame in enumerate(seq.frames[:n_frames]):
         scan = seq.load_scan(frame)
-        if colour_noise > 0:
-            rng = np.random.default_rng(frame)
-            scan.colors = np.clip(scan.colors + rng.normal(0, colour_noise, scan.colors.shape), 0, 1)
         V, path = template_for(seq, frame, fits)
         if V.shape[0] != model.n_vertices:
             raise SystemExit(f"{path}: {V.shape[0]} vertices, not the model's {model.n_vertices}; "
                              "pass --fits with registration results")
+        if colour_noise > 0 or extremity_noise > 0:
+            degrade_colours(scan, V, extremities, colour_noise, extremity_noise, frame)
         truth = seq.gt_labels(frame)[scan.source_index]
         if k == 0:
             appearance = fit_appearance(scan, V, groups, spec)
         t0 = time.perf_counter()
         data = frame_data(scan, V, appearance, max(refine_k, 1))
         truth = truth[data.valid]
-        on_extremity = extremities[data.knn[:, 0]]
+        on_part = {p: mask[data.knn[:, 0]] for p, mask in parts.items()}
         for name, (use_prior, kk) in VARIANTS.items():
             unary = frame_unary(data, model.n_vertices, prior if use_prior else None, appearance.classes)
             t1 = time.perf_counter()
@@ -91,12 +107,13 @@ def bench_sequence(seq, model, spec: dict, n_frames: int, fits: str | None, refi
             if name == "prior":
                 frame_s.append(time.perf_counter() - t0)
             rows[name].append(label_scores(pred, truth))
-            extremity_err[name].append(float(np.mean(pred[on_extremity] != truth[on_extremity])))
+            for p, on in on_part.items():
+                part_err[name][p].append(float(np.mean(pred[on] != truth[on])) if on.any() else 0.0)
         rows["colour_only"].append(label_scores(appearance.classes[np.argmin(data.costs, 1)], truth))
     return {"subject": seq.subject, "sequence": seq.name, "frames": len(rows["prior"]), "modes": appearance.n_modes,
             "mode_classes": [CLASS_NAMES[c] for c in appearance.mode_class],
             **{name: _mean_scores(r) for name, r in rows.items()},
-            "hands_feet_error": {k: float(np.mean(v)) for k, v in extremity_err.items()},
+            "part_error": {k: {p: float(np.mean(e)) for p, e in v.items()} for k, v in part_err.items()},
             "solve_s": solve_s, "frame_s": frame_s}
 
 
@@ -120,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="k of the prior_refined variant (default: the spec's refine_k, at least 4)")
     parser.add_argument("--colour-noise", type=float, default=0.0,
                         help="stress test: add Gaussian noise of this std to every RGB channel (0-1 scale)")
+    parser.add_argument("--extremity-noise", type=float, default=0.0,
+                        help="stress test: on hands and feet, darken by U(0.4, 1) and add noise of this std")
     parser.add_argument("--json", help="also write the results here")
     args = parser.parse_args(argv)
     ds = Dataset(args.data)
@@ -127,18 +146,18 @@ def main(argv: list[str] | None = None) -> int:
     refine_k = args.refine_k or max(int(spec["refine_k"]), 4)
     print(f"dataset {args.data} (spec {ds.kind}); templates: "
           f"{args.fits + ' registration' if args.fits else 'ground-truth posed bodies (stand-in)'}; "
-          f"refined variant k={refine_k}; colour noise {args.colour_noise}")
+          f"refined variant k={refine_k}; colour noise {args.colour_noise}, extremity noise {args.extremity_noise}")
     results = []
     for seq in ds.sequences():
         model = load_model(args.model or ds.model_name(seq.subject))
-        r = bench_sequence(seq, model, spec, args.frames, args.fits, refine_k, args.colour_noise)
+        r = bench_sequence(seq, model, spec, args.frames, args.fits, refine_k, args.colour_noise,
+                           args.extremity_noise)
         results.append(r)
         print(f"{seq.subject} {seq.name}: {r['frames']} frames, {r['modes']} modes {r['mode_classes']}")
         for name in (*VARIANTS, "colour_only"):
             sc = r[name]
             iou = " ".join(f"{c} {v:.3f}" for c, v in sc["iou"].items())
-            extra = (f"  hands+feet err {100 * r['hands_feet_error'][name]:.2f}%"
-                     if name in r["hands_feet_error"] else "")
+            extra = "".join(f"  {p} err {100 * e:.2f}%" for p, e in r["part_error"].get(name, {}).items())
             print(f"  {name:14s} acc {100 * sc['accuracy']:.2f}%  skin/cloth {100 * sc['skin_cloth_accuracy']:.2f}%"
                   f"  IoU {iou}{extra}")
         print(f"  median MRF solve {1e3 * np.median(r['solve_s']):.1f} ms, median frame "
