@@ -10,15 +10,18 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import logging
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from eval.layout import MethodSource, frame_files, result_sequences
-from eval.metrics import sequence_mean, surface_error, unposed_surface_error
+from eval.metrics import body_transforms, sequence_mean, surface_error, unposed_surface_error
+from toolkit.body.model import BodyModel, load_model
 from toolkit.datasets import Dataset, split_sequence_name
 from toolkit.errors import UnderclothError
 from toolkit.geometry import MeshQuery
@@ -27,6 +30,7 @@ from toolkit.scan import read_mesh
 log = logging.getLogger(__name__)
 
 DIRECTIONS = ("forward", "reverse", "symmetric")
+FIT_KEYS = ("pose", "trans", "beta", "T_Est")
 
 
 def read_body(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -35,18 +39,44 @@ def read_body(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(V, dtype=np.float64) * scale, np.asarray(F, dtype=np.int64)
 
 
-def read_transforms(ply_path: Path, n_vertices: int) -> np.ndarray | None:
-    """Per-vertex skinning transforms (N, 3, 4), metres, from the `vertex_transforms` of the npz beside a body PLY, or None."""
+@lru_cache(maxsize=4)
+def _model(name: str) -> BodyModel:
+    return load_model(name)
+
+
+def run_model(run_json: Path) -> str | None:
+    """The body model name a results sequence was fitted with (`model` in its run.json), or None."""
+    if not run_json.is_file():
+        return None
+    try:
+        return json.loads(run_json.read_text()).get("model")
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UnderclothError(f"{run_json}: cannot read run.json ({exc}); re-run the sequence or delete the file")
+
+
+def read_transforms(ply_path: Path, n_vertices: int, model_name: str | None = None) -> np.ndarray | None:
+    """Per-vertex skinning transforms (N, 3, 4), metres, of a body PLY from the npz beside it, or None.
+
+    The npz gives them as `vertex_transforms`, or as a frame fit (pose, trans,
+    beta, T_Est) posed with the named body model.
+    """
     npz = ply_path.with_suffix(".npz")
     if not npz.is_file():
         return None
     with np.load(npz) as data:
-        if "vertex_transforms" not in data:
+        if "vertex_transforms" in data:
+            T = np.asarray(data["vertex_transforms"], dtype=np.float64)
+        elif model_name and all(k in data for k in FIT_KEYS):
+            model = _model(model_name)
+            if data["T_Est"].shape != (model.n_vertices, 3):
+                raise UnderclothError(f"{npz}: T_Est is {data['T_Est'].shape} but model {model_name} has "
+                                      f"{model.n_vertices} vertices; give the run's model in its run.json")
+            T = body_transforms(model, data["pose"], data["trans"], data["beta"], data["T_Est"])
+        else:
             return None
-        T = np.asarray(data["vertex_transforms"], dtype=np.float64)
     if T.shape != (n_vertices, 3, 4):
-        raise UnderclothError(f"{npz}: vertex_transforms must be ({n_vertices}, 3, 4) for the {n_vertices} vertices "
-                              f"of {ply_path.name}, got {T.shape}; write it again with the body")
+        raise UnderclothError(f"{npz}: skinning transforms for {T.shape[0]} vertices but {ply_path.name} has "
+                              f"{n_vertices}; write the npz again with the body")
     return T
 
 
@@ -114,11 +144,12 @@ class SequenceErrors:
                 "per_frame": self.posed, "per_frame_unposed": self.unposed, "summary": summary}
 
 
-def evaluate_frame(gt: GroundTruthFrame, est_path: Path, scale: float) -> tuple[dict, dict | None]:
+def evaluate_frame(gt: GroundTruthFrame, est_path: Path, scale: float,
+                   model_name: str | None = None) -> tuple[dict, dict | None]:
     """Posed summary of one method's body for one frame and, when the body has skinning transforms, the unposed one."""
     est_V, est_F = read_body(est_path, scale)
     posed = surface_error(gt.V, gt.F, est_V, est_F, gt.query).summary()
-    est_T = read_transforms(est_path, len(est_V))
+    est_T = read_transforms(est_path, len(est_V), model_name)
     if est_T is None:
         return posed, None
     return posed, unposed_surface_error(gt.V, gt.F, est_V, est_F, est_T, gt.transforms).summary()
@@ -157,21 +188,23 @@ def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = Tru
         if not gt_frames:
             no_gt.append((subject, seq))
             continue
-        present = {m.name: frame_files(m.folder_path(subject, seq), seq) for m in methods}
-        jobs.append((subject, seq, gt_frames, {k: v for k, v in present.items() if v}))
+        present = {m: frame_files(m.folder_path(subject, seq), seq) for m in methods}
+        jobs.append((subject, seq, gt_frames, {m: v for m, v in present.items() if v}))
     if no_gt:
         log.info("no per-frame ground-truth bodies for %s", ", ".join(f"{s}/{q}" for s, q in no_gt))
     out = []
     with tqdm(total=sum(len(j[2]) for j in jobs), desc="BUFF errors", unit="frame", disable=not progress,
               leave=False) as bar:
         for subject, seq, gt_frames, present in jobs:
-            recs = {name: SequenceErrors(subject, seq, name, list(gt_frames)) for name in present}
+            recs = {m: SequenceErrors(subject, seq, m.name, list(gt_frames)) for m in present}
+            models = {m: run_model(m.run_json(subject, seq)) for m in present}
             for frame, gt_path in gt_frames.items():
                 gt = GroundTruthFrame.read(gt_path, ds.scale)
-                for name, files in present.items():
-                    posed, unposed = evaluate_frame(gt, files[frame], ds.scale) if frame in files else (None, None)
-                    recs[name].posed.append(posed)
-                    recs[name].unposed.append(unposed)
+                for m, files in present.items():
+                    posed, unposed = (evaluate_frame(gt, files[frame], ds.scale, models[m]) if frame in files
+                                      else (None, None))
+                    recs[m].posed.append(posed)
+                    recs[m].unposed.append(unposed)
                 bar.update()
             for rec in recs.values():
                 if rec.missing:

@@ -115,17 +115,18 @@ def _seconds(value, path: Path, stage: str) -> float:
 
 
 def timings_markdown(rows: list[dict]) -> str:
-    """Timings per stage as a Markdown table (one row per run and sequence, a median row and a total column)."""
+    """Timings per stage as a Markdown table: one row per run and sequence, a median row, and a total column
+    (the run's own `total` when it records one, else the sum of its stages)."""
+    rows = [r if any("total" in x["timings"] for x in rows) else
+            {**r, "timings": r["timings"] | {"total": sum(r["timings"].values())}} for r in rows]
     stages = list(dict.fromkeys(k for r in rows for k in r["timings"]))
-    lines = ["| run | subject | sequence | " + " | ".join(stages) + " | total |",
-             "|---|---|---|" + "---:|" * (len(stages) + 1)]
+    lines = ["| run | subject | sequence | " + " | ".join(stages) + " |", "|---|---|---|" + "---:|" * len(stages)]
     for r in rows:
         t = r["timings"]
         lines.append(f"| {r['run']} | {r['subject']} | {r['sequence']} | "
-                     + " | ".join(f"{t[s]:.1f}" if s in t else "–" for s in stages) + f" | {sum(t.values()):.1f} |")
+                     + " | ".join(f"{t[s]:.1f}" if s in t else "–" for s in stages) + " |")
     med = [np.median([r["timings"][s] for r in rows if s in r["timings"]]) for s in stages]
-    total = np.median([sum(r["timings"].values()) for r in rows])
-    lines.append("| **median** | | | " + " | ".join(f"{v:.1f}" for v in med) + f" | {total:.1f} |")
+    lines.append("| **median** | | | " + " | ".join(f"{v:.1f}" for v in med) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -133,3 +133,35 @@ def test_body_without_faces_is_a_clear_error(tmp_path):
     write_ply(out / SUBJECTS[0] / SEQS[0] / "detailed" / frame_name(SEQS[0], FRAMES[0]), V * 1000)
     with pytest.raises(UnderclothError, match="faces"):
         evaluate_buff(Dataset(root), discover_methods(out), progress=False)
+
+
+def test_unposed_errors_from_frame_fits_and_the_runs_model(tmp_path):
+    """GT posed one way with its own transforms; the estimate is the template pushed out 2 mm, posed another
+    way and saved as a frame fit (pose, trans, beta, T_Est): unposed it is exactly the rest-pose offset."""
+    from eval.metrics import surface_error
+    from toolkit.body import load_model
+    from toolkit.body.lbs import pose_body
+
+    model = load_model("test")
+    seq, frame = "shortlong_hips", 1
+    root, out = tmp_path / "data", tmp_path / "out"
+    root.mkdir()
+    (root / "dataset.json").write_text(json.dumps({"kind": "buff", "units": "mm", "subjects": {"s": {}}}))
+    pose_gt, pose_est = np.zeros((24, 3)), np.zeros((24, 3))
+    pose_gt[18, 1], pose_est[18, 1], pose_est[0, 1] = 1.0, 0.5, 0.2
+    gt = pose_body(model, pose_gt, np.array([0.0, 0.9, 0.0]))
+    template = model.v_template + 0.002 * vertex_normals(model.v_template, model.f)
+    est = pose_body(model, pose_est, np.array([0.01, 0.9, 0.0]), beta=np.zeros(10), template=template)
+    for d in (root / "sequences" / "s" / seq, root / "ground_truth" / "s" / seq):
+        write_ply(d / frame_name(seq, frame), gt.vertices * 1000, model.f)
+    np.savez(root / "ground_truth" / "s" / seq / frame_name(seq, frame, "npz"), vertex_transforms=gt.vertex_transforms)
+    det = out / "s" / seq / "detailed"
+    write_ply(det / frame_name(seq, frame), est.vertices * 1000, model.f)
+    np.savez(det / frame_name(seq, frame, "npz"), pose=pose_est, trans=np.array([0.01, 0.9, 0.0]),
+             beta=np.zeros(10), T_Est=template)
+    (out / "s" / seq / "run.json").write_text(json.dumps({"model": "test", "timings": {}}))
+    rec = evaluate_buff(Dataset(root), discover_methods(out), progress=False).sequences[0]
+    expected = surface_error(model.v_template, model.f, template, model.f)
+    assert rec.mean() > 5.0
+    assert rec.mean(unposed=True) == pytest.approx(expected.forward.mean, abs=1e-4)
+    assert rec.mean("reverse", unposed=True) == pytest.approx(expected.reverse.mean, abs=1e-4)

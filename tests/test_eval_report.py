@@ -98,3 +98,14 @@ def test_eval_on_generated_data(tmp_path):
             marks = {m["method"]: m["mean"] for m in doc["landmarks"]}
             assert marks["detailed"] == pytest.approx(0.0, abs=1e-3)
             assert marks["detailed"] < marks["fusion"] < marks["naive"]
+
+
+def test_timings_use_the_runs_own_total():
+    from eval.report import timings_markdown
+
+    rows = [{"run": "out", "subject": "s", "sequence": "q",
+             "timings": {"registration": 2.0, "refinement": 1.0, "total": 3.0, "this_run": 0.5}}]
+    md = timings_markdown(rows)
+    assert "| registration | refinement | total | this_run |" in md
+    assert "| out | s | q | 2.0 | 1.0 | 3.0 | 0.5 |" in md
+    assert "| **median** | | | 2.0 | 1.0 | 3.0 | 0.5 |" in md
