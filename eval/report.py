@@ -69,6 +69,17 @@ class Protocol:
         return "\n".join(lines) + "\n"
 
 
+def json_ready(obj):
+    """obj with arrays as lists and NaN/inf as None, so results.json is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [json_ready(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    return obj.item() if isinstance(obj, np.generic) else obj
+
+
 def machine_info() -> dict:
     """Machine, Python and package versions, and the git commit of the code, for the report."""
     versions = {}
@@ -273,7 +284,7 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
     if timings:
         lines += ["## Timings per stage (s)", "", timings_markdown(timings)]
     lines += machine_markdown(info)
-    write_json(report_dir / "results.json", doc)
+    write_json(report_dir / "results.json", json_ready(doc))
     with atomic_path(report_dir / "report.md") as tmp:
         tmp.write_text("\n".join(lines))
     return report_dir

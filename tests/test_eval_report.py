@@ -27,7 +27,7 @@ def test_eval_buff_report(tmp_path, capsys):
     assert "## Machine and versions" in md
     table = list(csv.DictReader((rep / "buff_table_forward.csv").open()))
     assert {r["method"] for r in table} == {"naive", "allcloth/detailed", "detailed"}
-    doc = json.loads((rep / "results.json").read_text())
+    doc = json.loads((rep / "results.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert doc["methods"] == ["naive", "allcloth/detailed", "detailed"]
     seq = next(s for s in doc["buff"]["sequences"] if s["method"] == "naive")
     assert seq["summary"]["forward"]["mean"] == pytest.approx(5.0, abs=0.02)
