@@ -28,24 +28,28 @@ labels:
 weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 refine: {skin_factor: 10}
 solver:
-  length_unit_m: 0.01
+  length_unit_m: 0.05
   sigma_m: [0.1, 0.05, 0.03]
   tau_m: 0.1
   skin_reverse: 1.0
   max_vertex_dist_m: 0.1
+  normal_min_dot: 0.3
   max_skin_points: 20000
+  proxy_vertices: 2000
   globals_skin_points: 5000
-  flip_skin_points: 1500
+  flip_skin_points: 3000
   cpl_vertex: 0.1
   cpl_part_factor: {head: 10, hands: 10, feet: 10}
-  pose_prior_sigma: {default: 0.6}
-  iterations_flip: 3
-  iterations_root: 2
+  pose_prior_sigma: {default: 0.3}
+  iterations_flip: 4
   iterations_joints: 5
+  pose_depth_stages: [3, 5, 8]
   iterations_globals: 8
   iterations_free: 3
   damping: 0.001
+  max_rotation_step: 3.0
   tolerance: 0.001
+  blas_threads: 1
 fusion: {sample_period_s: 0.3333333333333333}
 segmentation:
   fit_points: 20000

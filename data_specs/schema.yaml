@@ -61,20 +61,24 @@ keys:
       sigma_m: {type: list, items: {type: number}, required: true, doc: Geman-McClure scale of E_skin, annealed over the first globals iterations}
       tau_m: {type: number, min: 0, required: true, doc: E_fit weight exp(-geodesic distance to skin / tau)}
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
+      normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
       max_vertex_dist_m: {type: number, min: 0, required: true, doc: body vertices farther than this from the scan get no cloth term}
       max_skin_points: {type: int, min: 1, required: true, doc: skin scan points used by E_skin (random subset)}
+      proxy_vertices: {type: int, min: 1, required: true, doc: model vertices used by the globals stage (joint regressor support included)}
       globals_skin_points: {type: int, min: 1, required: true, doc: skin points used by the globals stage}
       flip_skin_points: {type: int, min: 1, required: true, doc: skin points used to test the front/back flip}
       cpl_vertex: {type: number, min: 0, required: true, doc: weight of the vertex part of E_cpl relative to its edge part}
       cpl_part_factor: {type: map, values: {type: number, min: 0}, required: true, doc: E_cpl multiplier per semantic body part}
       pose_prior_sigma: {type: map, values: {type: number, min: 0}, required: true, doc: pose prior std (rad), key default or a joint name}
-      iterations_flip: {type: int, min: 0, required: true, doc: root-only iterations per front/back candidate}
-      iterations_root: {type: int, min: 0, required: true, doc: root, translation and shape iterations before the full pose}
+      iterations_flip: {type: int, min: 0, required: true, doc: first-depth-stage iterations per front/back candidate}
       iterations_joints: {type: int, min: 0, required: true, doc: Gauss-Newton iterations of the joint (landmark) initialisation}
-      iterations_globals: {type: int, min: 0, required: true, doc: pose, translation and shape iterations}
+      pose_depth_stages: {type: list, items: {type: int}, required: true, doc: globals sub-stages freeing joints up to this tree depth (SMPL - 3 ankles and spine3, 5 shoulders and head, 8 all)}
+      iterations_globals: {type: int, min: 0, required: true, doc: pose, translation and shape iterations per depth stage}
       iterations_free: {type: int, min: 0, required: true, doc: joint iterations of globals and the free-form template}
       damping: {type: number, min: 0, required: true, doc: initial Levenberg-Marquardt damping on diag of the globals block}
+      max_rotation_step: {type: number, min: 0, required: true, doc: largest joint rotation change (rad) of one step; longer steps are scaled down}
       tolerance: {type: number, min: 0, required: true, doc: stop a stage when the energy falls by less than this fraction}
+      blas_threads: {type: int, min: 1, required: true, doc: BLAS threads during a fit (small matrices; frames run in parallel processes)}
   fusion:
     type: dict
     required: true

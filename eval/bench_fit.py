@@ -127,10 +127,10 @@ def run_case(model: BodyModel, case: str, frame: SyntheticFrame, **kw) -> dict:
     labels = frame.labels if case == "clothed" else None
     if case == "naive":
         kw = dict(kw, settings=dict(default_settings(), iterations_free=0))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_frame(frame.scan, model, labels=labels, **kw)
-    dt = time.perf_counter() - t0
-    out = {"time_s": dt, "iterations": fit.iterations,
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    out = {"time_s": dt, "cpu_s": dc, "iterations": fit.iterations,
            "body_mm": 1e3 * float(surface_error(frame.body, fit.vertices, model.f).mean()),
            "scan_mm": 1e3 * float(surface_error(frame.scan.points, fit.vertices, model.f).mean()),
            "timings": fit.timings}
@@ -154,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     model = load_model(args.model)
     cases = args.cases.split(",")
+    warm = synthetic_frame(model, np.random.default_rng(10_000), 5000)
+    run_case(model, "naked", warm)  # first use builds the per-model caches and imports Open3D
     profiler = None
     if args.profile:
         from pyinstrument import Profiler
@@ -176,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                 profiler.stop()
             results[c].append(r)
             print(f"frame {i} {c:9s} body {r['body_mm']:6.2f} mm  scan->fit {r['scan_mm']:6.2f} mm  "
-                  f"{r['time_s']:5.2f} s  {r['iterations']:3d} it  "
+                  f"{r['time_s']:5.2f} s ({r['cpu_s']:5.2f} s CPU)  {r['iterations']:3d} evaluations  "
                   + " ".join(f"{k} {v:.2f}" for k, v in r["timings"].items()), flush=True)
     print(f"model {args.model} ({model.n_vertices} vertices), {args.points} scan points, {args.frames} frames, "
           f"holes {args.holes}, outliers {args.outliers}, noise {args.noise_mm} mm")
@@ -184,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         rs = results[c]
         print(f"{c:9s} median body error {np.median([r['body_mm'] for r in rs]):6.2f} mm (mean "
               f"{np.mean([r['body_mm'] for r in rs]):6.2f}), scan-to-fit {np.median([r['scan_mm'] for r in rs]):6.2f} mm, "
-              f"median time {np.median([r['time_s'] for r in rs]):5.2f} s per frame")
+              f"median time {np.median([r['time_s'] for r in rs]):5.2f} s per frame "
+              f"({np.median([r['cpu_s'] for r in rs]):5.2f} s CPU)")
     if profiler is not None:
         from toolkit.io_atomic import atomic_path
 

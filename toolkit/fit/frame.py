@@ -5,7 +5,8 @@ l_outside E_outside + l_fit E_fit + l_cpl E_cpl + l_prior E_prior (see
 toolkit.fit.terms) for pose, translation, beta and T_Est. Stages: initial
 alignment (from a previous fit, from given joints, or automatic: upright,
 height, facing direction with a front/back flip test), then globals only
-(root and shape first, then all joints, Geman-McClure scale annealed), then
+(joints released by depth in the kinematic tree, trunk and legs first,
+Geman-McClure scale annealed), then
 globals and the free-form template together. Correspondences are recomputed
 at every iteration; a step that raises the true energy is undone and the
 damping raised (Levenberg-Marquardt). Solver settings come from the data
@@ -14,9 +15,11 @@ spec's `solver:` mapping.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
@@ -83,18 +86,53 @@ class FrameFit:
                    timings=dict(zip(d["timing_names"].tolist(), d["timing_values"].tolist())))
 
 
-def default_settings() -> dict:
-    """The `solver:` settings of the BUFF data spec."""
+@lru_cache(maxsize=1)
+def _buff_spec() -> dict:
     from toolkit.specs import load_spec
 
-    return load_spec("buff")["solver"]
+    return load_spec("buff")
+
+
+def default_settings() -> dict:
+    """The `solver:` settings of the BUFF data spec (a copy)."""
+    return copy.deepcopy(_buff_spec()["solver"])
 
 
 def default_weights() -> dict:
-    """The BUFF objective weights (skin, outside, fit, cpl, prior)."""
-    from toolkit.specs import load_spec
+    """The BUFF objective weights (skin, outside, fit, cpl, prior) (a copy)."""
+    return dict(_buff_spec()["weights"])
 
-    return load_spec("buff")["weights"]
+
+@dataclass
+class _Proxy:
+    """A vertex subset of the model for the globals stage: model (BodyModel on the subset, same joints),
+    ids (M,) model vertex ids, normals (M, 3) rest vertex normals."""
+
+    model: BodyModel
+    ids: np.ndarray
+    normals: np.ndarray
+
+
+def _proxy(model: BodyModel, n_target: int) -> _Proxy:
+    """The joint regressor's support plus evenly spread vertices, about n_target in all (cached per model);
+    its J_regressor is the model's restricted to the subset, so J(beta) is exact."""
+    from toolkit.geometry import vertex_normals
+
+    key = ("fit_proxy", n_target)
+    if key not in model._cache:
+        import scipy.sparse as sp
+
+        Jr = model.J_regressor.toarray() if sp.issparse(model.J_regressor) else model.J_regressor
+        keep = np.abs(Jr).sum(0) > 0
+        step = max(1, int(np.ceil(model.n_vertices / max(n_target - keep.sum(), 1))))
+        keep[::step] = True
+        ids = np.flatnonzero(keep)
+        sub = BodyModel(v_template=model.v_template[ids], f=np.array([[0, 1, 2]]), shapedirs=model.shapedirs[ids],
+                        J_regressor=Jr[:, ids], weights=model.weights[ids], parents=model.parents,
+                        posedirs=None if model.posedirs is None else model.posedirs[ids], gender=model.gender,
+                        joint_names=model.joint_names, source=model.source, path=model.path)
+        model._cache[key] = _Proxy(sub, ids, vertex_normals(model.v_template, model.f)[ids])
+    return model._cache[key]
 
 
 @dataclass
@@ -106,6 +144,7 @@ class _Problem:
     w: dict
     unit: float
     skin_points: np.ndarray
+    skin_normals: np.ndarray
     scan_points: np.ndarray
     scan_normals: np.ndarray
     scan_is_skin: np.ndarray
@@ -118,6 +157,7 @@ class _Problem:
     pose_free: np.ndarray
     free: np.ndarray
     fix_beta: bool
+    proxy: _Proxy
 
 
 def _part_factors(model: BodyModel, factors: dict) -> np.ndarray:
@@ -181,37 +221,74 @@ def _pose_sigma(model: BodyModel, s: dict) -> np.ndarray:
     return sig
 
 
-def _evaluate(prob: _Problem, state: T.BodyState, sigma: float, with_D: bool, n_skin: int | None = None):
-    """Linearise every term at `state`: (list of TermLin, total true energy, BodyJacobian)."""
-    model, w, unit, s = prob.model, prob.w, prob.unit, prob.s
+def _cloth_weights(prob: _Problem, skin_full: np.ndarray) -> np.ndarray:
+    """(N,) E_fit weights exp(-d_geo / tau) from body vertices skin_full (N,) bool (uniform with no skin)."""
+    if not prob.any_skin:
+        return np.ones(prob.model.n_vertices)
+    d_geo = prob.geodesic.distance(skin_full)
+    return np.where(np.isfinite(d_geo), np.exp(-d_geo / prob.s["tau_m"]), 0.0)
+
+
+def _data_terms(prob: _Problem, body, sigma: float, reverse: bool, vertex_ids: np.ndarray | None,
+                body_normals: np.ndarray | None = None) -> list:
+    """Body-vertex terms (skin reverse, outside, fit) for the posed vertices of `body`, which are the
+    model's vertices vertex_ids (M,) (None = all), with posed unit normals body_normals (M, 3)."""
+    w, s, unit = prob.w, prob.s, prob.unit
+    reverse = reverse and prob.any_skin and w["skin"] > 0 and s["skin_reverse"] > 0
+    cloth_on = prob.any_cloth and (w["outside"] > 0 or w["fit"] > 0)
+    if not (reverse or cloth_on):
+        return []
+    dist, idx = prob.index.nearest(body.vertices)
+    near = dist < s["max_vertex_dist_m"]
+    targets, normals = prob.scan_points[idx], prob.scan_normals[idx]
+    skin_v = near & prob.scan_is_skin[idx]
+    out = []
+    if reverse:
+        out.append(T.skin_reverse_term(body, np.flatnonzero(skin_v), targets, normals,
+                                       w["skin"] * s["skin_reverse"], sigma, unit, body_normals, s["normal_min_dot"]))
+    if cloth_on:
+        if vertex_ids is None:
+            fit_w = _cloth_weights(prob, skin_v)
+        else:
+            full = np.zeros(prob.model.n_vertices, dtype=bool)
+            full[vertex_ids[skin_v]] = True
+            fit_w = _cloth_weights(prob, full)[vertex_ids]
+        out.extend(T.cloth_terms(body, targets, normals, near & ~prob.scan_is_skin[idx], fit_w,
+                                 w["outside"], w["fit"], unit))
+    return out
+
+
+def _evaluate(prob: _Problem, state: T.BodyState, sigma: float):
+    """All terms of the full model linearised at `state` (globals and T_Est): (terms, true energy)."""
+    model, w = prob.model, prob.w
     body = state.linearise(model)
     out = []
     if prob.any_skin and w["skin"] > 0:
-        pts = prob.skin_points if n_skin is None else prob.skin_points[:n_skin]
-        out.append(T.skin_term(body, model.f, pts, w["skin"], sigma, unit))
-    reverse = not with_D and prob.any_skin and w["skin"] > 0 and s["skin_reverse"] > 0
-    if reverse or (prob.any_cloth and (w["outside"] > 0 or w["fit"] > 0)):
-        dist, idx = prob.index.nearest(body.vertices)
-        near = dist < s["max_vertex_dist_m"]
-        targets, normals = prob.scan_points[idx], prob.scan_normals[idx]
-        skin_v = near & prob.scan_is_skin[idx]
-    if reverse:
-        out.append(T.skin_reverse_term(body, np.flatnonzero(skin_v), targets, normals,
-                                       w["skin"] * s["skin_reverse"], sigma, unit))
-    if prob.any_cloth and (w["outside"] > 0 or w["fit"] > 0):
-        cloth = near & ~prob.scan_is_skin[idx]
-        if prob.any_skin:
-            d_geo = prob.geodesic.distance(skin_v)
-            fit_w = np.where(np.isfinite(d_geo), np.exp(-d_geo / s["tau_m"]), 0.0)
-        else:
-            fit_w = np.ones(model.n_vertices)
-        out.extend(T.cloth_terms(body, targets, normals, cloth, fit_w, w["outside"], w["fit"], unit))
-    cpl = T.coupling_term(state.D, prob.K)
-    if with_D:
-        out.append(cpl)
+        out.append(T.skin_term(body, model.f, prob.skin_points, w["skin"], sigma, prob.unit, prob.skin_normals,
+                               prob.s["normal_min_dot"]))
+    out.extend(_data_terms(prob, body, sigma, False, None))
+    out.append(T.coupling_term(state.D, prob.K))
     out.extend(T.prior_terms(state, prob.pose_sigma, w["prior"], prob.pose_free, prob.fix_beta))
-    energy = sum(t.energy for t in out) + (0.0 if with_D else cpl.energy)
-    return out, energy, body
+    return out, sum(t.energy for t in out)
+
+
+def _evaluate_proxy(prob: _Problem, state: T.BodyState, sigma: float, n_skin: int):
+    """The globals-stage terms on the proxy vertex subset (T_Est fixed, so E_cpl is left out), with the
+    first n_skin skin points and the body-to-skin reverse term: (terms, energy)."""
+    px, w = prob.proxy, prob.w
+    sub_state = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids])
+    body = sub_state.linearise(px.model)
+    out = []
+    if prob.any_skin and w["skin"] > 0:
+        n = np.einsum("nab,nb->na", body.d_template, px.normals)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        out.append(T.skin_vertex_term(body, n, prob.skin_points[:n_skin], w["skin"], sigma, prob.unit,
+                                      prob.skin_normals[:n_skin], prob.s["normal_min_dot"]))
+    else:
+        n = None
+    out.extend(_data_terms(prob, body, sigma, True, px.ids, n))
+    out.extend(T.prior_terms(state, prob.pose_sigma, w["prior"], prob.pose_free, prob.fix_beta))
+    return out, sum(t.energy for t in out)
 
 
 def _energies(terms: list[T.TermLin]) -> dict:
@@ -222,33 +299,44 @@ def _energies(terms: list[T.TermLin]) -> dict:
     return e
 
 
-def _iterate(prob: _Problem, state: T.BodyState, n_iter: int, sigmas: list[float], with_D: bool,
-             free: np.ndarray, n_skin: int | None = None):
-    """Levenberg-Marquardt iterations with correspondences recomputed each time: (state, energy, terms, count)."""
+def _iterate(prob: _Problem, evaluate, state: T.BodyState, n_iter: int, sigmas: list[float], with_D: bool,
+             free: np.ndarray, n_vertices: int):
+    """Levenberg-Marquardt iterations, correspondences recomputed by evaluate(state, sigma) -> (terms,
+    energy) every time: (state, energy, terms, evaluations).
+
+    Iteration k uses the Geman-McClure scale sigmas[min(k, len - 1)]; a trial state is scored with the next
+    iteration's scale (the current state is re-scored from its stored distances, no new query)."""
     mu = prob.s["damping"]
-    n = prob.model.n_vertices
-    terms, energy, _ = _evaluate(prob, state, sigmas[0], with_D, n_skin)
-    done = 0
+    unit = prob.unit
+
+    def sigma_of(k):
+        return sigmas[min(k, len(sigmas) - 1)]
+
+    terms, energy = evaluate(state, sigma_of(0))
+    done = 1
     for it in range(n_iter):
-        sigma = sigmas[min(it, len(sigmas) - 1)]
-        if it > 0 and sigma != sigmas[min(it - 1, len(sigmas) - 1)]:
-            terms, energy, _ = _evaluate(prob, state, sigma, with_D, n_skin)
-        for _ in range(4):
-            dx, dD, pred = solve_step(terms, len(free), n, free, with_D, damping=mu)
+        energy_next = (sum(t.energy_at(sigma_of(it + 1) / unit) for t in terms)
+                       if sigma_of(it + 1) != sigma_of(it) else energy)
+        for _ in range(6):
+            dx, dD, pred = solve_step(terms, len(free), n_vertices, free, with_D, damping=mu)
+            rot = np.linalg.norm(dx[:state.pose.size].reshape(-1, 3), axis=1).max()
+            if rot > prob.s["max_rotation_step"]:  # trust region on joint rotations
+                f = prob.s["max_rotation_step"] / rot
+                dx, dD = dx * f, None if dD is None else dD * f
             trial = state.with_step(dx, dD)
-            t_terms, t_energy, _ = _evaluate(prob, trial, sigma, with_D, n_skin)
+            t_terms, t_energy = evaluate(trial, sigma_of(it + 1))
             done += 1
-            if t_energy <= energy or pred <= 1e-12 * max(energy, 1e-30):
+            if t_energy <= energy_next or pred <= 1e-12 * max(energy, 1e-30):
                 break
             mu *= 10.0
-        if t_energy > energy:
+        if t_energy > energy_next:
             break
-        rel = (energy - t_energy) / max(energy, 1e-30)
-        log.debug("it %d sigma %.3f with_D %s: energy %.6g -> %.6g (pred %.3g, mu %.1e) %s", it, sigma, with_D,
-                  energy, t_energy, pred, mu, {k: round(v, 5) for k, v in _energies(t_terms).items()})
+        rel = (energy_next - t_energy) / max(energy_next, 1e-30)
+        log.debug("it %d sigma %.3f with_D %s: energy %.6g -> %.6g (pred %.3g, mu %.1e) %s", it, sigma_of(it),
+                  with_D, energy_next, t_energy, pred, mu, {k: round(v, 5) for k, v in _energies(t_terms).items()})
         state, terms, energy = trial, t_terms, t_energy
-        mu = max(mu / 3.0, 1e-6)
-        if rel < prob.s["tolerance"] and sigma == sigmas[-1]:
+        mu = max(mu / 3.0, 1e-5)
+        if rel < prob.s["tolerance"] and sigma_of(it + 1) == sigmas[-1]:
             break
     return state, energy, terms, done
 
@@ -312,23 +400,30 @@ def _init_from_joints(prob: _Problem, state: T.BodyState, joints: np.ndarray) ->
     state.pose[0] = _axis_angle(R)
     state.trans = cb - R @ ca + R @ rest_j[0] - rest_j[0]
     free = prob.free.copy()
+    px = prob.proxy
     for _ in range(prob.s["iterations_joints"]):
-        body = state.linearise(model)
-        jt = T.joint_residuals(body, model.J_regressor, joints, valid, prob.unit)
+        body = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids]).linearise(px.model)
+        jt = T.joint_residuals(body, px.model.J_regressor, joints, valid, prob.unit)
         priors = T.prior_terms(state, prob.pose_sigma, prob.w["prior"], prob.pose_free, prob.fix_beta)
-        dx, _, _ = solve_step([jt, *priors], len(free), model.n_vertices, free, False, damping=prob.s["damping"])
+        dx, _, _ = solve_step([jt, *priors], len(free), px.model.n_vertices, free, False, damping=prob.s["damping"])
         state = state.with_step(dx, None)
     return state
 
 
-def _free_mask(model: BodyModel, zero_pose: bool, fix_beta: bool, root_only: bool = False) -> np.ndarray:
+def _joint_depth(parents: np.ndarray) -> np.ndarray:
+    """(J,) depth of every joint in the kinematic tree (root 0)."""
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return depth
+
+
+def _free_mask(model: BodyModel, zero_pose: bool, fix_beta: bool) -> np.ndarray:
     """(P,) bool of the optimised globals [pose | trans | beta]."""
     npose = 3 * model.n_joints
     free = np.ones(npose + 3 + model.n_betas, dtype=bool)
     if zero_pose:
         free[:npose + 3] = False
-    elif root_only:
-        free[3:npose] = False
     if fix_beta:
         free[npose + 3:] = False
     return free
@@ -348,8 +443,17 @@ def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, we
     translation; joints (J, 3) given landmarks for the pose initialisation (NaN
     = unknown); settings the spec's `solver:` mapping (None = BUFF spec).
     """
-    t_start = time.perf_counter()
+    from threadpoolctl import threadpool_limits
+
     s = default_settings() if settings is None else settings
+    with threadpool_limits(limits=int(s["blas_threads"]), user_api="blas"):
+        return _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed)
+
+
+def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed):
+    """fit_frame's body, run with the BLAS thread limit in place."""
+    t_start = time.perf_counter()
+
     w = dict(default_weights() if weights is None else weights)
     if scan.n_points == 0:
         raise UnderclothError(f"{scan.path or 'scan'}: no points to fit; check the scan file")
@@ -370,11 +474,14 @@ def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, we
     if zero_pose:
         pose_free[:] = False
     prob = _Problem(model=model, s=s, w=w, unit=unit, skin_points=scan.points[skin_idx],
+                    skin_normals=scan.normals[skin_idx],
                     scan_points=scan.points, scan_normals=scan.normals, scan_is_skin=is_skin,
                     any_skin=bool(is_skin.any()), any_cloth=bool((~is_skin).any()),
-                    index=PointIndex(scan.points), geodesic=_geodesic(model) if is_skin.any() else None,
+                    index=PointIndex(scan.points),
+                    geodesic=_geodesic(model) if is_skin.any() and (~is_skin).any() else None,
                     K=_coupling(model, s, w["cpl"], unit), pose_sigma=_pose_sigma(model, s), pose_free=pose_free,
-                    free=_free_mask(model, zero_pose, fix_beta), fix_beta=fix_beta)
+                    free=_free_mask(model, zero_pose, fix_beta), fix_beta=fix_beta,
+                    proxy=_proxy(model, int(s["proxy_vertices"])))
     timings = {"setup": time.perf_counter() - t_start}
     sig = [float(x) for x in s["sigma_m"]]
     iters = 0
@@ -395,10 +502,12 @@ def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, we
             state = _init_from_joints(prob, state, np.asarray(joints, dtype=np.float64).reshape(model.n_joints, 3))
         else:
             best = None
-            root_free = _free_mask(model, zero_pose, fix_beta, root_only=True)
+            trunk_free = prob.free.copy()
+            trunk_free[:3 * model.n_joints] &= np.repeat(_joint_depth(model.parents) <= s["pose_depth_stages"][0], 3)
+            flip_eval = partial(_evaluate_proxy, prob, n_skin=int(s["flip_skin_points"]))
             for cand in _auto_candidates(model, scan.points, b0):
-                c_state, c_energy, _, n_it = _iterate(prob, cand, s["iterations_flip"], sig[:1], False, root_free,
-                                                      n_skin=int(s["flip_skin_points"]))
+                c_state, c_energy, _, n_it = _iterate(prob, flip_eval, cand, s["iterations_flip"], sig[:1], False,
+                                                      trunk_free, prob.proxy.model.n_vertices)
                 iters += n_it
                 if best is None or c_energy < best[1]:
                     best = (c_state, c_energy)
@@ -408,16 +517,20 @@ def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, we
     timings["init"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    if not zero_pose and init is None:
-        state, _, _, n_it = _iterate(prob, state, s["iterations_root"], sig[:1], False,
-                                     _free_mask(model, zero_pose, fix_beta, root_only=True))
+    depth = _joint_depth(model.parents)
+    globals_eval = partial(_evaluate_proxy, prob, n_skin=int(s["globals_skin_points"]))
+    stages = s["pose_depth_stages"] if init is None else [int(depth.max())]
+    for k, max_depth in enumerate(stages):
+        free = prob.free.copy()
+        free[:3 * model.n_joints] &= np.repeat(depth <= max_depth, 3)
+        state, _, _, n_it = _iterate(prob, globals_eval, state, s["iterations_globals"],
+                                     sig if (k == 0 and init is None) else sig[-1:], False, free,
+                                     prob.proxy.model.n_vertices)
         iters += n_it
-    state, _, _, n_it = _iterate(prob, state, s["iterations_globals"], sig if init is None else sig[-1:], False,
-                                 prob.free)
-    iters += n_it
     timings["globals"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    state, energy, terms, n_it = _iterate(prob, state, s["iterations_free"], sig[-1:], True, prob.free)
+    state, energy, terms, n_it = _iterate(prob, partial(_evaluate, prob), state, s["iterations_free"], sig[-1:],
+                                          True, prob.free, model.n_vertices)
     iters += n_it
     timings["free_form"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start

@@ -63,7 +63,7 @@ def gradient_and_hessian(terms: list[TermLin], n_globals: int, n_vertices: int, 
             gx += t.Jg.T @ t.r
             A += t.Jg.T @ t.Jg
         if with_D and t.JD is not None:
-            JDT = t.JD.T.tocsr()
+            JDT = t.JD.T
             gD += JDT @ t.r
             if t.Jg is not None:
                 BT += JDT @ t.Jg
@@ -88,7 +88,7 @@ def solve_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np.n
     cdiag = np.asarray(C0.diagonal())
     C = C0 + sp.diags(damping_D * max(cdiag.max(), 1e-30) + 1e-30 * np.ones(n))
     fac = ScalarFactor(C)
-    BTf = BT[:, f]
+    BTf = BT if len(f) == n_globals else BT[:, f]
     # right-hand sides per coordinate: columns [B^T_a (P_f) | g_D,a] for a = x, y, z
     rhs = np.concatenate([BTf.reshape(n, 3, -1), gD.reshape(n, 3, 1)], axis=2).reshape(n, -1)
     sol = fac.solve(rhs).reshape(n, 3, len(f) + 1)

@@ -36,6 +36,14 @@ class TermLin:
     JD: sp.csr_matrix | None
     C0: sp.csr_matrix | None
     energy: float
+    robust: tuple[float, np.ndarray] | None = None
+
+    def energy_at(self, sigma_units: float) -> float:
+        """The term's energy with another Geman-McClure scale (robust terms; others unchanged)."""
+        if self.robust is None:
+            return self.energy
+        scale, d = self.robust
+        return scale * float(geman_mcclure(d, sigma_units)[0].sum())
 
 
 @dataclass
@@ -110,31 +118,68 @@ def skin_residuals(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, fa
     return TermLin("skin", r, Jg, JD, _diag_bound(coef, vert, len(v)), energy)
 
 
+def _normal_gate(rho: np.ndarray, w_irls: np.ndarray, n_a: np.ndarray | None, n_b: np.ndarray, min_dot: float,
+                 sigma_units: float):
+    """Pairs whose normals n_a, n_b (M, 3) disagree (dot <= min_dot) count as outliers: cost sigma^2, weight 0."""
+    if n_a is None:
+        return rho, w_irls
+    ok = np.einsum("ic,ic->i", n_a, n_b) > min_dot
+    return np.where(ok, rho, sigma_units**2), np.where(ok, w_irls, 0.0)
+
+
 def skin_term(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, weight: float, sigma: float,
-              unit: float) -> TermLin:
+              unit: float, point_normals: np.ndarray | None = None, min_dot: float = 0.0) -> TermLin:
     """E_skin: lambda / S sum_s rho(dist(p_s, body surface)) over skin scan points (S, 3), Geman-McClure
-    (sigma metres), point-to-surface via the closest point, linearised by IRLS on its tangent plane."""
+    (sigma metres), point-to-surface via the closest point, linearised by IRLS on its tangent plane.
+    With point_normals (S, 3), points whose normal and the body's differ (dot <= min_dot) are outliers."""
     from toolkit.geometry import MeshQuery
 
     cl = MeshQuery(body.vertices, faces).closest(points)
     rho, w_irls = geman_mcclure(cl.dist / unit, sigma / unit)
+    rho, w_irls = _normal_gate(rho, w_irls, point_normals, cl.normal, min_dot, sigma / unit)
     scale = weight / max(len(points), 1)
     energy = scale * float(rho.sum())
     sqrt_w = np.sqrt(scale * w_irls) / unit
-    return skin_residuals(body, faces, points, cl.face, cl.bary, cl.normal, sqrt_w, energy)
+    lin = skin_residuals(body, faces, points, cl.face, cl.bary, cl.normal, sqrt_w, energy)
+    lin.robust = (scale, cl.dist / unit)
+    return lin
+
+
+def skin_vertex_term(body: BodyJacobian, vertex_normals: np.ndarray, points: np.ndarray, weight: float,
+                     sigma: float, unit: float, point_normals: np.ndarray | None = None,
+                     min_dot: float = 0.0) -> TermLin:
+    """E_skin on a vertex subset (no faces): skin scan points (S, 3) to the tangent plane of their nearest
+    body vertex (vertex_normals (N, 3) posed, unit), Geman-McClure, lambda / S; the fast stand-in of
+    skin_term used while only the globals move."""
+    from toolkit.geometry import PointIndex
+
+    _, idx = PointIndex(body.vertices).nearest(points)
+    d = np.einsum("ic,ic->i", vertex_normals[idx], body.vertices[idx] - points) / unit
+    rho, w_irls = geman_mcclure(d, sigma / unit)
+    rho, w_irls = _normal_gate(rho, w_irls, point_normals, vertex_normals[idx], min_dot, sigma / unit)
+    scale = weight / max(len(points), 1)
+    lin = vertex_plane_residuals(body, "skin", idx, points, vertex_normals[idx], np.sqrt(scale * w_irls) / unit,
+                                 scale * float(rho.sum()))
+    lin.robust = (scale, d)
+    return lin
 
 
 def skin_reverse_term(body: BodyJacobian, idx: np.ndarray, targets: np.ndarray, normals: np.ndarray,
-                      weight: float, sigma: float, unit: float) -> TermLin:
+                      weight: float, sigma: float, unit: float, body_normals: np.ndarray | None = None,
+                      min_dot: float = 0.0) -> TermLin:
     """Body vertices idx (M,) whose closest scan point is skin, to that point's tangent plane (targets,
     normals (N, 3) per body vertex), Geman-McClure, lambda / N: the reverse direction of E_skin, which
     pulls body parts that no scan point reaches (used by the globals stage to widen convergence)."""
     n = body.vertices.shape[0]
     d = np.einsum("ic,ic->i", normals[idx], body.vertices[idx] - targets[idx]) / unit
     rho, w_irls = geman_mcclure(d, sigma / unit)
+    rho, w_irls = _normal_gate(rho, w_irls, None if body_normals is None else body_normals[idx], normals[idx],
+                               min_dot, sigma / unit)
     scale = weight / n
-    return vertex_plane_residuals(body, "skin_reverse", idx, targets[idx], normals[idx],
-                                  np.sqrt(scale * w_irls) / unit, scale * float(rho.sum()))
+    lin = vertex_plane_residuals(body, "skin_reverse", idx, targets[idx], normals[idx],
+                                 np.sqrt(scale * w_irls) / unit, scale * float(rho.sum()))
+    lin.robust = (scale, d)
+    return lin
 
 
 def vertex_plane_residuals(body: BodyJacobian, name: str, idx: np.ndarray, targets: np.ndarray,
@@ -170,21 +215,24 @@ def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cl
 
 
 def coupling_operator(n: int, edges: np.ndarray, edge_w: np.ndarray, vertex_w: np.ndarray) -> sp.csr_matrix:
-    """Scalar coupling operator K ((E + N), N): rows sqrt(edge_w_e) (D_i - D_j), then sqrt(vertex_w_i) D_i."""
+    """Scalar coupling operator K ((E + N), N): rows sqrt(edge_w_e) (D_i - D_j), then sqrt(vertex_w_i) D_i;
+    K.kron3 = K (x) I_3 and K.KtK = K^T K are attached for coupling_term."""
     e = len(edges)
     rows = np.concatenate([np.arange(e), np.arange(e), e + np.arange(n)])
     cols = np.concatenate([edges[:, 0], edges[:, 1], np.arange(n)])
     se = np.sqrt(edge_w)
     vals = np.concatenate([se, -se, np.sqrt(vertex_w)])
-    return sp.csr_matrix((vals, (rows, cols)), shape=(e + n, n))
+    K = sp.csr_matrix((vals, (rows, cols)), shape=(e + n, n))
+    K.kron3 = sp.kron(K, sp.eye(3), format="csr")
+    K.KtK = (K.T @ K).tocsr()
+    return K
 
 
 def coupling_term(D: np.ndarray, K: sp.csr_matrix) -> TermLin:
     """E_cpl on the displacement D (N, 3) = T_Est - M(beta, 0) with scalar operator K (from
     coupling_operator, weights and normalisation folded in): residuals (K D) per coordinate."""
     r = np.asarray(K @ D).reshape(-1)
-    JD = sp.kron(K, sp.eye(3), format="csr")
-    return TermLin("cpl", r, None, JD, (K.T @ K).tocsr(), float(r @ r))
+    return TermLin("cpl", r, None, K.kron3, K.KtK, float(r @ r))
 
 
 def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_free: np.ndarray,
