@@ -83,17 +83,18 @@ def read_transforms(ply_path: Path, n_vertices: int, model_name: str | None = No
 @dataclass
 class GroundTruthFrame:
     """One frame's ground-truth body: V (N, 3) metres, F (M, 3), its closest-point query (built once for every
-    method) and its skinning transforms (N, 3, 4) or None."""
+    method), its skinning transforms (N, 3, 4) or None, and the subject's zero-pose body (V, F) or None."""
 
     V: np.ndarray
     F: np.ndarray
     query: MeshQuery
     transforms: np.ndarray | None
+    rest: tuple[np.ndarray, np.ndarray] | None
 
     @classmethod
-    def read(cls, path: Path, scale: float) -> "GroundTruthFrame":
+    def read(cls, path: Path, scale: float, rest: tuple[np.ndarray, np.ndarray] | None) -> "GroundTruthFrame":
         V, F = read_body(path, scale)
-        return cls(V, F, MeshQuery(V, F), read_transforms(path, len(V)))
+        return cls(V, F, MeshQuery(V, F), read_transforms(path, len(V)), rest)
 
 
 @dataclass
@@ -146,13 +147,16 @@ class SequenceErrors:
 
 def evaluate_frame(gt: GroundTruthFrame, est_path: Path, scale: float,
                    model_name: str | None = None) -> tuple[dict, dict | None]:
-    """Posed summary of one method's body for one frame and, when the body has skinning transforms, the unposed one."""
+    """Posed summary of one method's body for one frame and, when the body has skinning transforms, the unposed one
+    (against the frame's body unposed with its own transforms, else the subject's minimal body)."""
     est_V, est_F = read_body(est_path, scale)
     posed = surface_error(gt.V, gt.F, est_V, est_F, gt.query).summary()
     est_T = read_transforms(est_path, len(est_V), model_name)
-    if est_T is None:
+    if est_T is None or (gt.transforms is None and gt.rest is None):
         return posed, None
-    return posed, unposed_surface_error(gt.V, gt.F, est_V, est_F, est_T, gt.transforms).summary()
+    if gt.transforms is not None:
+        return posed, unposed_surface_error(gt.V, gt.F, est_V, est_F, est_T, gt.transforms).summary()
+    return posed, unposed_surface_error(*gt.rest, est_V, est_F, est_T).summary()
 
 
 @dataclass
@@ -198,8 +202,9 @@ def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = Tru
         for subject, seq, gt_frames, present in jobs:
             recs = {m: SequenceErrors(subject, seq, m.name, list(gt_frames)) for m in present}
             models = {m: run_model(m.run_json(subject, seq)) for m in present}
+            rest = ds.minimal_body(subject)
             for frame, gt_path in gt_frames.items():
-                gt = GroundTruthFrame.read(gt_path, ds.scale)
+                gt = GroundTruthFrame.read(gt_path, ds.scale, rest)
                 for m, files in present.items():
                     posed, unposed = (evaluate_frame(gt, files[frame], ds.scale, models[m]) if frame in files
                                       else (None, None))

@@ -4,8 +4,7 @@ Everything is in metres inside; summaries (`ErrorStats`) are in millimetres.
 "Forward" is ground truth to estimate (per ground-truth vertex, the protocol's
 number), "reverse" is estimate to ground truth, "symmetric" weighs both
 directions equally. Unposed errors compare the two surfaces in the zero pose:
-each mesh is unposed with per-vertex skinning transforms (N, 3, 4), its own
-when known, else the other mesh's transferred through closest points.
+each posed mesh is unposed with its per-vertex skinning transforms (N, 3, 4).
 """
 
 from __future__ import annotations
@@ -112,26 +111,14 @@ def body_transforms(model: BodyModel, pose: np.ndarray, trans: np.ndarray, beta:
     return pose_body(model, pose, trans, beta=beta, template=template).vertex_transforms
 
 
-def transfer_transforms(points: np.ndarray, V: np.ndarray, F: np.ndarray, transforms: np.ndarray,
-                        query: MeshQuery | None = None) -> np.ndarray:
-    """Skinning transforms (P, 3, 4) at points (P, 3): the mesh's vertex transforms (N, 3, 4) interpolated at each closest point."""
-    query = MeshQuery(V, F) if query is None else query
-    flat = query.interpolate(transforms.reshape(len(transforms), 12), query.closest(points))
-    return flat.reshape(-1, 3, 4)
-
-
 def unposed_surface_error(gt_V: np.ndarray, gt_F: np.ndarray, est_V: np.ndarray, est_F: np.ndarray,
                           est_transforms: np.ndarray, gt_transforms: np.ndarray | None = None) -> SurfaceError:
-    """Distances both ways in the zero pose between posed meshes (Ng, 3) and (Ne, 3).
-
-    est_transforms (Ne, 3, 4) are the estimate's skinning transforms; gt_transforms
-    (Ng, 3, 4) the ground truth's own (e.g. from the generator's pose), or None to
-    unpose the ground truth with the estimate's transforms at its closest points
-    (then the comparison shows shape differences with the estimate's pose factored out).
-    """
-    if gt_transforms is None:
-        gt_transforms = transfer_transforms(gt_V, est_V, est_F, est_transforms)
-    return surface_error(unpose_points(gt_V, gt_transforms), gt_F, unpose_points(est_V, est_transforms), est_F)
+    """Distances both ways in the zero pose: the estimate (Ne, 3) unposed with its skinning transforms (Ne, 3, 4)
+    against the ground truth (Ng, 3) unposed with its own (Ng, 3, 4), or taken as it is when gt_transforms is None
+    (a body already in the zero pose, such as the subject's minimal body). Pose errors drop out; what a
+    free-form template absorbed of them stays."""
+    gt_rest = gt_V if gt_transforms is None else unpose_points(gt_V, gt_transforms)
+    return surface_error(gt_rest, gt_F, unpose_points(est_V, est_transforms), est_F)
 
 
 def sequence_mean(frame_means: np.ndarray) -> float:

@@ -191,7 +191,9 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
     lines += ["Symmetric (mean of ground truth to estimate and estimate to ground truth):", "",
               md["symmetric"], ""]
     if unposed:
-        lines += ["Unposed (both surfaces in the zero pose):", "", md["unposed"], ""]
+        lines += ["Unposed: each estimate unposed with its own skinning against the ground truth in the zero pose "
+                  "(the frame's body unposed, or the subject's minimal body). Pose errors drop out; what a free-form "
+                  "template absorbed of them stays.", "", md["unposed"], ""]
     bars = plots.plot_table_bars(tables["forward"], report_dir / "plots" / "buff_table.png", proto.garment_names)
     lines += [_md_image(report_dir, bars, "BUFF table as bars"), ""]
     groups: dict[tuple[str, str], list[SequenceErrors]] = {}

@@ -111,10 +111,12 @@ def test_missing_frames_and_sequences_without_ground_truth_are_reported(tmp_path
     assert d["missing_frames"] == [FRAMES[1]] and d["per_frame"][1] is None
 
 
-def test_unposed_errors_from_vertex_transforms(tmp_path):
+def test_unposed_errors_from_vertex_transforms_against_the_minimal_body(tmp_path):
     root, out = write_layout(tmp_path, {"detailed": 2.0})
     folder = out / SUBJECTS[0] / SEQS[0] / "detailed"
-    n = len(sphere(0.1, 30)[0])
+    V, F = sphere(0.1, 30)
+    n = len(V)
+    write_ply(root / "ground_truth" / SUBJECTS[0] / f"{SUBJECTS[0]}_minimal.ply", V * 1000, F)
     for f in FRAMES:
         T = np.zeros((n, 3, 4))
         T[:, :, :3] = np.eye(3)

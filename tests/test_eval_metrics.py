@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from eval.metrics import (ErrorStats, SurfaceError, error_stats, surface_error, transfer_transforms,
+from eval.metrics import (ErrorStats, SurfaceError, error_stats, surface_error,
                           unposed_surface_error, weighted_quantile, body_transforms)
 from toolkit.body.lbs import pose_body
 from toolkit.body.model import BodyModel
@@ -116,13 +116,6 @@ def test_symmetric_weighs_directions_equally():
     assert set(e.summary()) == {"forward", "reverse", "symmetric"}
 
 
-def test_transfer_transforms_reproduce_vertex_transforms_on_the_same_mesh():
-    model = toy_model()
-    posed = pose_body(model, np.array([[0, 0, 0.2], [0.6, 0, 0]]), np.array([0.1, 0.0, -0.2]))
-    T = transfer_transforms(posed.vertices, posed.vertices, model.f, posed.vertex_transforms)
-    np.testing.assert_allclose(T, posed.vertex_transforms, atol=1e-5)
-
-
 def test_unposed_error_removes_pose_error():
     model = toy_model()
     gt = pose_body(model, np.array([[0, 0, 0], [0.8, 0, 0]]))
@@ -144,5 +137,5 @@ def test_unposed_error_keeps_shape_error():
     gt_V = pose_body(model, pose).vertices
     e = unposed_surface_error(gt_V, F, est.vertices, F, est.vertex_transforms, gt_T)
     assert e.forward.mean == pytest.approx(2.0, abs=0.05)
-    transferred = unposed_surface_error(gt_V, F, est.vertices, F, est.vertex_transforms)
-    assert transferred.forward.mean == pytest.approx(2.0, abs=0.1)
+    at_rest = unposed_surface_error(V0, F, est.vertices, F, est.vertex_transforms)
+    assert at_rest.forward.mean == pytest.approx(e.forward.mean, abs=1e-9)
