@@ -369,7 +369,7 @@ def _auto_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -> 
     side = evecs[:, 1]  # widest horizontal direction: the body's left-right axis
     yaw = -np.arctan2(side[1], side[0])  # rotation about +Y taking model +X to `side`
     rest = model.rest_shape(beta)
-    lo, hi = np.percentile(pts[:, 1], [0.5, 99.5])
+    lo = np.percentile(pts[:, 1], 3.0)
     out = []
     for flip in (0.0, np.pi):
         R = _rotation_y(yaw + flip)
