@@ -139,12 +139,19 @@ def main(argv: list[str] | None = None) -> int:
                         help="stress test: add Gaussian noise of this std to every RGB channel (0-1 scale)")
     parser.add_argument("--extremity-noise", type=float, default=0.0,
                         help="stress test: on hands and feet, darken by U(0.4, 1) and add noise of this std")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override settings of the spec's segmentation section, e.g. pairwise=2")
     parser.add_argument("--json", help="also write the results here")
     args = parser.parse_args(argv)
     ds = Dataset(args.data)
-    spec = ds.spec["segmentation"]
+    spec = dict(ds.spec["segmentation"])
+    for item in args.set:
+        key, _, value = item.partition("=")
+        if key not in spec:
+            raise SystemExit(f"--set {item}: no setting {key!r} (settings: {', '.join(spec)})")
+        spec[key] = type(spec[key])(value)
     refine_k = args.refine_k or max(int(spec["refine_k"]), 4)
-    print(f"dataset {args.data} (spec {ds.kind}); templates: "
+    print(f"dataset {args.data} (spec {ds.kind}, segmentation {spec}); templates: "
           f"{args.fits + ' registration' if args.fits else 'ground-truth posed bodies (stand-in)'}; "
           f"refined variant k={refine_k}; colour noise {args.colour_noise}, extremity noise {args.extremity_noise}")
     results = []

@@ -47,6 +47,7 @@ log = logging.getLogger(__name__)
 SKIN, UPPER, LOWER, FURTHER = 0, 1, 2, 3
 CLASS_NAMES = ("skin", "upper", "lower", "further")
 
+
 def hsv_features(rgb: np.ndarray) -> np.ndarray:
     """Hue-safe HSV features (P, 3) = (s cos h, s sin h, v) of colours rgb (P, 3) in [0, 1]."""
     rgb = np.clip(np.asarray(rgb, dtype=np.float64).reshape(-1, 3), 0.0, 1.0)

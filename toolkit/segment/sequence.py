@@ -3,7 +3,8 @@
 Outputs under `<out>/labels/`: `labels.<NNNNNN>.npy` (one int8 label per scan
 vertex, file order), `vertex_labels.<NNNNNN>.npy` (one per template vertex),
 `appearance.npz` + `appearance.json` (the fitted colour model),
-`labels.<NNNNNN>.png` (the first frame's labelled template, front and back),
+`labels.<NNNNNN>.png` (the first frame's labelled template, front and back,
+and the scan in colour and labelled),
 `segment.json` (settings, per-frame label counts and timings).
 """
 
@@ -24,11 +25,16 @@ from toolkit.segment.frame import segment_frame
 log = logging.getLogger(__name__)
 
 
+def template_path(fits_dir: Path, stem: str, frame: int) -> Path:
+    """`<fits>/registration/<stem>.<NNNNNN>.ply`."""
+    return Path(fits_dir) / "registration" / f"{stem}.{frame:06d}.ply"
+
+
 def registered_template(fits_dir: Path, stem: str, frame: int, n_vertices: int, scale: float) -> np.ndarray:
     """Vertices (N, 3) in metres of the registered template `<fits>/registration/<stem>.<NNNNNN>.ply`."""
     from toolkit.scan import read_mesh
 
-    path = Path(fits_dir) / "registration" / f"{stem}.{frame:06d}.ply"
+    path = template_path(fits_dir, stem, frame)
     if not path.is_file():
         raise UnderclothError(f"{path}: no registered template for frame {frame:06d}; run the registration stage "
                               "(`undercloth fit`) first or point --fits at its results folder")
@@ -39,12 +45,17 @@ def registered_template(fits_dir: Path, stem: str, frame: int, n_vertices: int, 
     return V * scale
 
 
-def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray) -> None:
-    """Write a PNG of the template V (N, 3), F coloured by vertex_labels (N,), front and back views."""
+def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray, scan=None,
+            point_labels: np.ndarray | None = None) -> None:
+    """Write a PNG of the template V (N, 3), F coloured by vertex_labels (N,), front and back, and beside it
+    the scan (when it is a mesh) in its own colours and coloured by point_labels (P,)."""
     from toolkit.render import label_colors, render_mesh, save_png, tile
 
-    colors = label_colors(vertex_labels)
-    save_png(path, tile([render_mesh(V, F, colors, size=480, view=v) for v in ("front", "back")]))
+    views = [render_mesh(V, F, label_colors(vertex_labels), size=480, view=v) for v in ("front", "back")]
+    if scan is not None and scan.faces is not None and point_labels is not None:
+        views += [render_mesh(scan.points, scan.faces, scan.colors, size=480),
+                  render_mesh(scan.points, scan.faces, label_colors(point_labels), size=480)]
+    save_png(path, tile(views))
 
 
 def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_cloth: bool = False,
@@ -53,14 +64,22 @@ def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_
 
     fits_dir: the sequence's results folder holding `registration/`; model:
     the BodyModel the registration used; spec: the data spec's `segmentation`
-    section. The appearance model is fitted on the first frame segmented.
-    Returns the summary written to `segment.json`.
+    section. Frames without a registered template are skipped with a
+    warning (an error when none has one). The appearance model is fitted on
+    the first frame segmented. Returns the summary written to `segment.json`.
     """
     from toolkit.body.parts import semantic_groups
     from toolkit.geometry import mesh_edges
     from toolkit.segment.prior import semantic_prior
 
     frames = list(seq.frames if frames is None else frames)
+    have = [f for f in frames if template_path(fits_dir, seq.name, f).is_file()]
+    if not have:
+        registered_template(fits_dir, seq.name, frames[0], model.n_vertices, seq.dataset.scale)
+    if len(have) < len(frames):
+        log.warning("%s: %d of %d frames have no registered template in %s; segmenting the other %d",
+                    seq.path, len(frames) - len(have), len(frames), Path(fits_dir) / "registration", len(have))
+    frames = have
     labels_dir = Path(out_dir) / "labels"
     edges = mesh_edges(model.f)
     prior = semantic_prior(model, spec) if use_prior else None
@@ -79,9 +98,11 @@ def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_
         write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
         write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
         if k == 0:
-            preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels)
+            preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels, scan, seg.point_labels)
         counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
         summary["frames"][f"{frame:06d}"] = {"seconds": time.perf_counter() - t0,
                                              "points": dict(zip(CLASS_NAMES, map(int, counts)))}
     write_json(labels_dir / "segment.json", summary)
+    log.info("%s/%s: %d frames labelled (%s) in %s", seq.subject, seq.name, len(frames),
+             "all cloth" if all_cloth or appearance is None else "segmented", labels_dir)
     return summary
