@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from toolkit.geometry import (GeodesicField, MeshQuery, PointIndex, face_normals, mesh_components,
-                              mesh_edges, outside_mask, vertex_normals)
+from toolkit.geometry import (GeodesicField, MeshQuery, PointIndex, RayScene, cast_rays, face_normals,
+                              mesh_components, mesh_edges, outside_mask, vertex_normals)
 
 from test_scan_io import ellipsoid
 
@@ -75,6 +75,47 @@ def test_closest_keeps_precision_in_millimetres(mesh):
     res = MeshQuery(Vmm, F).closest(q)
     assert res.dist.dtype == np.float64
     assert np.allclose(res.dist, 3.0, atol=0.05)
+
+
+def ray_triangle_t(o, d, A, B, C):
+    """Brute-force ray parameters (R, T) of rays o + t d (R, 3) against triangles (T, 3) each (Moller-Trumbore;
+    inf where a ray misses a triangle or meets it behind its origin)."""
+    e1, e2 = (B - A)[None], (C - A)[None]
+    p = np.cross(d[:, None], e2)
+    det = (e1 * p).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = o[:, None] - A[None]
+        u = (s * p).sum(-1) / det
+        q = np.cross(s, e1)
+        v = (d[:, None] * q).sum(-1) / det
+        t = (e2 * q).sum(-1) / det
+    ok = (np.abs(det) > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return np.where(ok, t, np.inf)
+
+
+def test_ray_scene_matches_brute_force_in_millimetres(mesh):
+    V, F = mesh
+    offset = np.array([5000.0, 2000.0, -3000.0])
+    Vmm = V * 1000 + offset
+    rng = np.random.default_rng(3)
+    target = rng.uniform(-1, 1, size=(400, 3)) * [300, 1000, 250]
+    origin = rng.normal(size=(400, 3))
+    origin = 3000 * origin / np.linalg.norm(origin, axis=1, keepdims=True)
+    d = target - origin
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    hits = RayScene(Vmm, F).cast(origin + offset, d)
+    t = ray_triangle_t(origin / 1000, d, V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]) * 1000
+    ref = t.min(axis=1)
+    hit = np.isfinite(ref)
+    assert 50 < hit.sum() < 350, "some rays hit, some miss"
+    assert np.array_equal(hits.hit, hit) and (hits.face[~hit] == -1).all()
+    assert np.allclose(hits.t_hit[hit], ref[hit], atol=0.01), "hundredths of a millimetre far from the origin"
+    assert np.array_equal(hits.face[hit], t[hit].argmin(axis=1))
+    point = np.einsum("rk,rkc->rc", hits.bary[hit], Vmm[F[hits.face[hit]]])
+    assert np.allclose(point, origin[hit] + offset + hits.t_hit[hit, None] * d[hit], atol=0.01)
+    assert np.allclose(hits.normal[hit], face_normals(V, F)[hits.face[hit]], atol=1e-5)
+    again = cast_rays(Vmm, F, origin + offset, d)
+    assert np.array_equal(again.t_hit, hits.t_hit)
 
 
 def test_interpolate_vertex_values(mesh):

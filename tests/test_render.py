@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit.render import cast_rays, label_colors, render_mesh, save_png, scalar_colors, tile
+from toolkit.render import label_colors, render_mesh, save_png, scalar_colors, tile
 
 
 def _box(lo, hi):
@@ -36,14 +36,6 @@ def test_views_differ_and_back_shows_other_side():
     c = (50, 37)
     assert front[c][2] > front[c][1] and back[c][1] > back[c][2]
     assert (side.min(axis=2) < 250).sum() < (front.min(axis=2) < 250).sum(), "the box is thinner from the side"
-
-
-def test_cast_rays_hits_and_misses():
-    V, F = _box([-1, -1, -1], [1, 1, 1])
-    hits = cast_rays(V, F, np.array([[0, 0, 5.0], [5, 5, 5.0]]), np.array([[0, 0, -1.0], [0, 0, -1.0]]))
-    assert np.isclose(hits.t_hit[0], 4.0, atol=1e-5) and hits.face[0] >= 0
-    assert not hits.hit[1] and hits.face[1] == -1
-    assert np.allclose(hits.bary.sum(axis=1)[0], 1.0)
 
 
 def test_colour_maps_tile_and_png(tmp_path):

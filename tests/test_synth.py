@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from toolkit.body import load_model
-from toolkit.geometry import MeshQuery
-from toolkit.render import RayScene
+from toolkit.geometry import MeshQuery, RayScene
 from toolkit.scan import read_ply
 from toolkit.synth import SynthConfig, generate
 from toolkit.synth.garments import clothed_surface, make_outfit

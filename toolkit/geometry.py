@@ -1,5 +1,5 @@
-"""Closest points, neighbours, normals and geodesic fields: the one module that talks to
-Open3D's raycasting scene and KD-trees and to potpourri3d.
+"""Closest points, ray casting, neighbours, normals and geodesic fields: the one module that talks
+to Open3D's raycasting scene and KD-trees and to potpourri3d.
 
 Everything is float64 in and out; Open3D gets float32 coordinates relative to
 the mesh's centre (so millimetre-sized coordinates keep their precision), and
@@ -159,6 +159,52 @@ class PointIndex:
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
         return [np.asarray(i, dtype=np.int64)
                 for i in self._tree.query_ball_point(q, radius, workers=-1)]
+
+
+@dataclass
+class RayHits:
+    """Ray-cast results for R rays: t_hit (R,) (inf on a miss), face (R,) int (-1 on a miss),
+    bary (R, 3) barycentric weights of the face's corners, normal (R, 3) unit face normals."""
+
+    t_hit: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    normal: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return np.isfinite(self.t_hit)
+
+
+class RayScene:
+    """First-hit ray casting against a fixed triangle mesh V (N, 3), F (M, 3); build once, cast many
+    batches of rays (Open3D gets float32 coordinates relative to the mesh's centre)."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        import open3d as o3d
+
+        V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
+        self.centre = V.mean(axis=0) if len(V) else np.zeros(3)
+        self._o3d = o3d
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor((V - self.centre).astype(np.float32)),
+                                  o3d.core.Tensor(np.asarray(F).astype(np.uint32).reshape(-1, 3)))
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+        """First intersections of rays origins (R, 3) + t directions (R, 3) (unit) with the mesh."""
+        rays = np.concatenate([np.asarray(origins, dtype=np.float64) - self.centre, directions], axis=1)
+        out = self._scene.cast_rays(self._o3d.core.Tensor(rays.astype(np.float32)))
+        t = out["t_hit"].numpy().astype(np.float64)
+        face = out["primitive_ids"].numpy().astype(np.int64)
+        uv = out["primitive_uvs"].numpy().astype(np.float64)
+        face[~np.isfinite(t)] = -1
+        bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
+        return RayHits(t_hit=t, face=face, bary=bary, normal=out["primitive_normals"].numpy().astype(np.float64))
+
+
+def cast_rays(V: np.ndarray, F: np.ndarray, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+    """First intersections of rays (R, 3) origins + t directions with the mesh V (N, 3), F (M, 3)."""
+    return RayScene(V, F).cast(origins, directions)
 
 
 def mesh_components(F: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:

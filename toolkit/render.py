@@ -1,6 +1,6 @@
 """A small headless ray-cast renderer for meshes with per-vertex colours (previews, heat maps).
 
-Open3D's `RaycastingScene` casts one ray per pixel; colours are interpolated
+One ray per pixel is cast (`toolkit.geometry.cast_rays`); colours are interpolated
 with the hit's barycentric coordinates and shaded with a head light. No
 display or GPU is needed. Coordinates may be in any unit (the camera is
 framed on the mesh's bounding box); Y is up and the body faces +Z.
@@ -8,55 +8,14 @@ framed on the mesh's bounding box); Y is up and the body faces +Z.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from toolkit.geometry import cast_rays
+
 VIEWS = {"front": 0.0, "left": 90.0, "side": 90.0, "back": 180.0, "right": 270.0}
 BACKGROUND = (1.0, 1.0, 1.0)
-
-
-@dataclass
-class RayHits:
-    """Ray-cast results for R rays: t_hit (R,) (inf on a miss), face (R,) int (-1 on a miss),
-    bary (R, 3) barycentric weights of the face's corners, normal (R, 3) unit face normals."""
-
-    t_hit: np.ndarray
-    face: np.ndarray
-    bary: np.ndarray
-    normal: np.ndarray
-
-    @property
-    def hit(self) -> np.ndarray:
-        return np.isfinite(self.t_hit)
-
-
-class RayScene:
-    """A triangle mesh V (N, 3), F (M, 3) prepared once for casting many batches of rays."""
-
-    def __init__(self, V: np.ndarray, F: np.ndarray):
-        import open3d as o3d
-
-        self._o3d = o3d
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(np.ascontiguousarray(V, dtype=np.float32), np.ascontiguousarray(F, dtype=np.uint32))
-
-    def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
-        """First intersections of rays origins (R, 3) + t directions (R, 3) (unit) with the mesh."""
-        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
-        out = self.scene.cast_rays(self._o3d.core.Tensor(rays))
-        t = out["t_hit"].numpy().astype(np.float64)
-        face = out["primitive_ids"].numpy().astype(np.int64)
-        uv = out["primitive_uvs"].numpy().astype(np.float64)
-        face[~np.isfinite(t)] = -1
-        bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
-        return RayHits(t_hit=t, face=face, bary=bary, normal=out["primitive_normals"].numpy().astype(np.float64))
-
-
-def cast_rays(V: np.ndarray, F: np.ndarray, origins: np.ndarray, directions: np.ndarray) -> RayHits:
-    """First intersections of rays (R, 3) origins + t directions with the mesh V (N, 3), F (M, 3)."""
-    return RayScene(V, F).cast(origins, directions)
 
 
 def _image_size(size) -> tuple[int, int]:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolkit.render import RayScene
+from toolkit.geometry import RayScene
 from toolkit.synth.fields import WaveField, wave_field
 from toolkit.synth.garments import Surface
 from toolkit.synth.mesh import cluster_majority, cluster_mean, cluster_vertices
