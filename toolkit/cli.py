@@ -204,6 +204,24 @@ def _run_synth(args) -> int:
     return 0
 
 
+def _add_benchmark(sub):
+    p = sub.add_parser("benchmark", help="synthetic BUFF/INRIA benchmark: method, all-cloth ablation, baselines, report")
+    p.add_argument("--quick", action="store_true", help="a small setting that runs in about 10 minutes on 2 cores")
+    p.add_argument("--out", default="out/benchmark", help="folder for data, results and report (default out/benchmark)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--scheduler", default="local", help="'local' or a Dask cluster address tcp://host:port")
+    p.add_argument("--resolution", type=int, help="scan vertices of the generated data (default 100k)")
+    p.set_defaults(func=_run_benchmark)
+
+
+def _run_benchmark(args) -> int:
+    from eval.benchmark import run_benchmark
+
+    run_benchmark(args.out, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
+                  resolution=args.resolution)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

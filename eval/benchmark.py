@@ -1,0 +1,139 @@
+"""`undercloth benchmark`: generate (or reuse) synthetic BUFF- and INRIA-like data, run the method,
+the all-cloth ablation and both baselines, and write one report folder.
+
+Layout under `--out`: `data/buff`, `data/inria` (generated datasets),
+`results/buff` (detailed, fusion, naive, visible_skin), `results/buff_all_cloth`,
+`results/inria`, and `report/` (report.md with the BUFF tables, landmark
+curves, plots, heat maps, timings per stage and machine info).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.io_atomic import atomic_path
+
+METHOD_ROWS = ["naive", "visible_skin", "all_cloth/detailed", "fusion", "detailed"]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the benchmark generates and fits: subjects, garments and actions per kind,
+    seconds per sequence, frames fitted (a:b:step) and scan resolution."""
+
+    subjects: int
+    buff_garments: tuple[str, ...]
+    buff_actions: tuple[str, ...]
+    inria_garments: tuple[str, ...]
+    inria_actions: tuple[str, ...]
+    seconds: float
+    frames: str
+    resolution: int
+
+
+QUICK = Plan(subjects=1, buff_garments=("shortlong", "shortshort"), buff_actions=("hips",),
+             inria_garments=("wide",), inria_actions=("walk",), seconds=0.5, frames="0:30:3",
+             resolution=100_000)
+FULL = Plan(subjects=2, buff_garments=("shortlong", "shortshort"),
+            buff_actions=("tilt_twist_left", "hips", "shoulders_mill"), inria_garments=("wide", "layered"),
+            inria_actions=("walk", "spin", "knee"), seconds=2.0, frames="0::3", resolution=100_000)
+
+
+def _generate(root: Path, kind: str, plan: Plan, garments, actions, seed: int) -> None:
+    from toolkit.synth.generate import SynthConfig, generate
+
+    if (root / "dataset.json").is_file():
+        return
+    print(f"generating {kind}-like data in {root} ...")
+    generate(SynthConfig(out=root, kind=kind, subjects=plan.subjects, garments=list(garments),
+                         actions=list(actions), seconds=plan.seconds, resolution=plan.resolution, seed=seed))
+
+
+def _share_registration(src: Path, dst: Path) -> None:
+    """The all-cloth ablation registers exactly like the method (every point skin): reuse those files."""
+    for reg in src.glob("*/*/registration"):
+        target = dst / reg.relative_to(src)
+        if not target.is_dir():
+            shutil.copytree(reg, target)
+
+
+def _merge_reports(parts: dict[str, Path], out: Path, header: list[str]) -> Path:
+    """One report.md from the per-dataset reports, with their links re-rooted into their folders."""
+    lines = list(header)
+    for name, folder in parts.items():
+        text = (folder / "report.md").read_text()
+        text = re.sub(r"\]\((?!https?:|/)([^)]+)\)", lambda m: f"]({name}/{m.group(1)})", text)
+        text = re.sub(r"^# ", "## ", text, count=1, flags=re.M)
+        lines += [re.sub(r"^(#+) ", r"#\1 ", line) if line.startswith("##") else line
+                  for line in text.splitlines()] + [""]
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    return out / "report.md"
+
+
+def ordering_check(results_json: Path) -> list[str]:
+    """Lines saying whether detailed < all cloth < visible-skin and naive holds on the BUFF averages."""
+    blocks = json.loads(results_json.read_text()).get("buff_tables", {}).get("forward", {}).get("blocks", {})
+    per_method: dict[str, list[float]] = {}
+    for rows in blocks.values():
+        for method, row in rows.items():
+            if row.get("average") is not None:
+                per_method.setdefault(method, []).append(row["average"])
+    avg = {m: float(np.mean(v)) for m, v in per_method.items()}
+    order = [m for m in ("detailed", "all_cloth/detailed", "visible_skin", "naive") if m in avg]
+    if len(order) < 2:
+        return []
+    ok = all(avg[order[i]] < avg[m] for i in range(len(order)) for m in order[i + 1:] if not
+             {order[i], m} == {"visible_skin", "naive"})
+    text = " < ".join(f"{m} {avg[m]:.2f}" for m in order)
+    return [f"Expected ordering of the BUFF averages (mm): {text}: {'holds' if ok else 'does NOT hold'}.", ""]
+
+
+def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, scheduler: str = "local",
+                  resolution: int | None = None, seed: int = 0) -> Path:
+    """Run the whole benchmark into `out` and return the path of its report.md."""
+    from eval.baselines import run_baselines
+    from eval.report import run_eval
+    from toolkit.pipeline import FitOptions, fit_path
+
+    plan = QUICK if quick else FULL
+    if resolution:
+        plan = Plan(**{**plan.__dict__, "resolution": resolution})
+    out = Path(out)
+    data, results, report = out / "data", out / "results", out / "report"
+    t0 = time.perf_counter()
+    _generate(data / "buff", "buff", plan, plan.buff_garments, plan.buff_actions, seed)
+    _generate(data / "inria", "inria", plan, plan.inria_garments, plan.inria_actions, seed + 1)
+    t_data = time.perf_counter() - t0
+    opts = dict(frames=plan.frames, workers=workers, scheduler=scheduler)
+
+    t0 = time.perf_counter()
+    fit_path(data / "buff", results / "buff", FitOptions(**opts))
+    run_baselines(results / "buff", workers=workers, scheduler=scheduler)
+    _share_registration(results / "buff", results / "buff_all_cloth")
+    fit_path(data / "buff", results / "buff_all_cloth", FitOptions(all_cloth=True, **opts))
+    fit_path(data / "inria", results / "inria", FitOptions(**opts))
+    run_baselines(results / "inria", ("naive",), workers=workers, scheduler=scheduler)
+    t_fit = time.perf_counter() - t0
+
+    buff_report = run_eval([str(results / "buff"), f"all_cloth={results / 'buff_all_cloth'}"], data / "buff",
+                           report / "buff", METHOD_ROWS)
+    inria_report = run_eval([str(results / "inria")], data / "inria", report / "inria",
+                            ["naive", "fusion", "detailed"])
+    header = [f"# undercloth benchmark ({'quick' if quick else 'full'})", "",
+              f"Synthetic data: {plan.subjects} subject(s); BUFF-like {', '.join(plan.buff_garments)} x "
+              f"{', '.join(plan.buff_actions)}; INRIA-like {', '.join(plan.inria_garments)} x "
+              f"{', '.join(plan.inria_actions)}; {plan.seconds:g} s at 60 fps, ~{plan.resolution} scan vertices, "
+              f"frames {plan.frames} fitted. Wall time: data {t_data:.0f} s, fitting {t_fit:.0f} s "
+              f"({workers} workers).", ""]
+    header += ordering_check(buff_report / "results.json")
+    path = _merge_reports({"buff": buff_report, "inria": inria_report}, report, header)
+    print(f"report: {path}")
+    return path
