@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.executor import chunks, run_tasks
+from toolkit.executor import chunks, run_tasks, slots
 from toolkit.pipeline import SequenceRef, cached_model, frame_labels, is_done, stage_path
 
 BASELINES = ("naive", "visible_skin")
@@ -67,14 +67,14 @@ def run_baselines(results: str | Path, which: tuple[str, ...] = BASELINES, worke
     import json
 
     written = {}
-    for run_json in sorted(Path(results).glob("*/*/run.json")):
+    for run_json in sorted(Path(results).absolute().glob("*/*/run.json")):
         run = json.loads(run_json.read_text())
         ref = SequenceRef(run["dataset"], run["subject"], run["sequence"])
         out = run_json.parent
         frames = run["registered"]
         for name in which:
             items = [(ref, c, str(out), run["model"], name, force)
-                     for c in chunks(frames, math.ceil(len(frames) / max(1, workers)))]
+                     for c in chunks(frames, math.ceil(len(frames) / slots(workers, scheduler)))]
             res = run_tasks(baseline_frames, items, workers=workers, scheduler=scheduler, desc=name)
             written[f"{run['subject']}/{run['sequence']}/{name}"] = sum(len(r) for r in res)
     return written

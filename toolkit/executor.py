@@ -3,14 +3,29 @@
 A task is a picklable callable plus arguments that writes its own result files
 atomically and returns a small summary; `run_tasks` skips nothing itself: each
 task checks whether its outputs exist, so a re-run after a crash or a lost
-worker redoes only what is missing.
+worker redoes only what is missing. Tasks are idempotent (same inputs, same
+files), so a task that Dask runs twice (its worker was lost, or looked lost)
+writes the same bytes twice and nothing else.
+
+On a cluster (`scheduler="tcp://host:port"`) every worker must import the same
+undercloth (install it on each machine) and see the data and results folders
+at the same absolute paths (shared storage); `check_cluster` verifies both
+before any work is sent. A task that raises is retried RETRIES times (a
+transient error on shared storage); a task whose worker dies is re-run on
+another worker by the scheduler, and given up once `allowed-failures` + 1
+workers died running it (Dask's `distributed.scheduler.allowed-failures`,
+default 3): the run then stops with what it has written kept.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import threading
+import uuid
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from tqdm import tqdm
@@ -19,11 +34,139 @@ from toolkit.errors import UnderclothError
 
 log = logging.getLogger(__name__)
 
+LOCAL = ("local", "", None)
+RETRIES = 3
+CONNECT_TIMEOUT_S = 30
+WORKER_WAIT_S = 60
+
+_clients: dict = {}
+_clients_lock = threading.Lock()
+
 
 def _single_thread_env() -> None:
     """Keep BLAS/OpenMP to one thread per worker process so N workers use N cores."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
+
+
+def is_distributed(scheduler: str | None) -> bool:
+    """True for a Dask scheduler address (tcp://host:port, tls://...), False for 'local'."""
+    if scheduler in LOCAL:
+        return False
+    if "://" not in str(scheduler):
+        raise UnderclothError(f"--scheduler {scheduler!r}: expected 'local' or the address of a Dask scheduler, "
+                              "e.g. tcp://host:8786 (printed by `dask scheduler`)")
+    return True
+
+
+def dask_client(address: str):
+    """The connected Dask Client for a scheduler address, made once per process and reused.
+
+    The first connection waits for at least one worker and checks that every
+    worker has undercloth installed (see `check_cluster`).
+    """
+    with _clients_lock:
+        client = _clients.get(address)
+        if client is not None and client.status == "running":
+            return client
+        client = _connect(address)
+        _check_workers(client, address)
+        _clients[address] = client
+        return client
+
+
+def disconnect(address: str | None = None) -> None:
+    """Close the cached Dask client of one scheduler address (None: all of them)."""
+    with _clients_lock:
+        for key in [address] if address is not None else list(_clients):
+            client = _clients.pop(key, None)
+            if client is not None:
+                client.close()
+
+
+def _connect(address: str):
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise UnderclothError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from exc
+    try:
+        return Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UnderclothError(f"cannot reach the Dask scheduler at {address} ({exc}); start one with "
+                              "`dask scheduler` (and `dask worker <address>` on each machine) or use "
+                              "--scheduler local") from exc
+
+
+def _check_workers(client, address: str) -> None:
+    """Wait for a worker, then fail naming the workers that cannot import undercloth; warn on other versions."""
+    from importlib.metadata import version
+
+    try:
+        client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+    except TimeoutError:
+        client.close()
+        raise UnderclothError(f"the Dask scheduler at {address} has no workers after {WORKER_WAIT_S} s; start "
+                              f"`dask worker {address}` on each machine (with undercloth installed)") from None
+    here = version("undercloth")
+    found = client.run(version, "undercloth", on_error="return")
+    missing = sorted(w for w, v in found.items() if not isinstance(v, str))
+    if missing:
+        client.close()
+        raise UnderclothError(f"Dask workers {', '.join(missing)} (scheduler {address}) cannot import undercloth; "
+                              f"install it on every worker machine (pip install undercloth=={here}, or the same "
+                              "checkout with pip install -e) and restart their `dask worker`")
+    other = sorted(f"{w} ({v})" for w, v in found.items() if v != here)
+    if other:
+        log.warning("Dask workers run another undercloth version than this one (%s): %s", here, ", ".join(other))
+
+
+def _read_token(path: str) -> str | None:
+    """The text of a marker file, or None when this machine cannot see it."""
+    try:
+        return Path(path).read_text()
+    except OSError:
+        return None
+
+
+def check_cluster(scheduler: str | None, inputs: Iterable[str | Path] = (), outputs: Iterable[str | Path] = ()) -> None:
+    """Before a cluster run: every worker must see the input folders and share the output folders.
+
+    Inputs must exist at the same absolute path on every worker; each output
+    folder is created here and a marker file written into it must be readable
+    by every worker (the same storage, not a local folder of the same name).
+    A no-op for local runs.
+    """
+    if not is_distributed(scheduler):
+        return
+    client = dask_client(scheduler)
+    for folder in inputs:
+        folder = str(Path(folder).absolute())
+        seen = client.run(os.path.isdir, folder, on_error="return")
+        blind = sorted(w for w, ok in seen.items() if ok is not True)
+        if blind:
+            raise UnderclothError(f"{folder}: Dask workers {', '.join(blind)} cannot see this folder; put the data "
+                                  "on storage every worker mounts at the same path")
+    for folder in outputs:
+        folder = Path(folder).absolute()
+        folder.mkdir(parents=True, exist_ok=True)
+        token = uuid.uuid4().hex
+        marker = folder / f".undercloth-shared-{token}"
+        marker.write_text(token)
+        try:
+            seen = client.run(_read_token, str(marker), on_error="return")
+        finally:
+            marker.unlink()
+        blind = sorted(w for w, t in seen.items() if t != token)
+        if blind:
+            raise UnderclothError(f"{folder}: Dask workers {', '.join(blind)} do not share this results folder "
+                                  "with this machine; put it on storage every worker mounts at the same path")
+
+
+def slots(workers: int, scheduler: str | None) -> int:
+    """How many tasks run at once: `workers` here, or the Dask cluster's worker threads."""
+    if not is_distributed(scheduler):
+        return max(1, int(workers))
+    return max(1, sum(dask_client(scheduler).nthreads().values()))
 
 
 def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, scheduler: str = "local",
@@ -36,36 +179,70 @@ def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, schedul
     items = list(items)
     if not items:
         return []
-    if scheduler not in ("local", "", None):
+    if is_distributed(scheduler):
         return _run_dask(fn, items, scheduler, desc)
     if workers <= 1 or len(items) == 1:
         return [fn(*item) for item in tqdm(items, desc=desc, unit="task", leave=False)]
     results: list = [None] * len(items)
-    with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_single_thread_env) as pool:
-        futures = {pool.submit(fn, *item): i for i, item in enumerate(items)}
-        for fut in tqdm(as_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
-            results[futures[fut]] = fut.result()
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_single_thread_env) as pool:
+            futures = {pool.submit(fn, *item): i for i, item in enumerate(items)}
+            for fut in tqdm(as_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
+                results[futures[fut]] = fut.result()
+    except BrokenProcessPool as exc:
+        raise UnderclothError(f"{desc}: a worker process died (out of memory?); finished results are kept, "
+                              "run the same command again to do the rest") from exc
     return results
 
 
 def _run_dask(fn: Callable, items: list[tuple], address: str, desc: str) -> list:
-    """Submit the tasks to a Dask distributed scheduler; retried tasks redo only missing outputs."""
+    """Submit the tasks to a Dask scheduler, gather each small result as it ends and release it.
+
+    Releasing at once keeps the scheduler from recomputing finished tasks when
+    the worker that held their result is lost later.
+    """
+    from distributed import KilledWorker
+    from distributed.utils import CancelledError
+    from distributed import as_completed as dask_completed
+
+    client = dask_client(address)
+    run = uuid.uuid4().hex[:8]
+    name = getattr(fn, "__name__", "task")
+    futures = [client.submit(fn, *item, key=f"{name}-{run}-{i}", pure=False, retries=RETRIES)
+               for i, item in enumerate(items)]
+    index = {f.key: i for i, f in enumerate(futures)}
+    results: list = [None] * len(items)
     try:
-        from distributed import Client, as_completed as dask_completed
-    except ImportError as exc:
-        raise UnderclothError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from exc
-    try:
-        client = Client(address, timeout=30)
-    except OSError as exc:
-        raise UnderclothError(f"cannot reach the Dask scheduler at {address} ({exc}); "
-                              "start one with `dask scheduler` or use --scheduler local") from exc
-    with client:
-        futures = [client.submit(fn, *item, pure=False, retries=3) for item in items]
-        index = {f.key: i for i, f in enumerate(futures)}
-        results: list = [None] * len(items)
-        for fut in tqdm(dask_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
+        completed = dask_completed(futures, loop=client.loop)
+        for fut in tqdm(completed, total=len(items), desc=desc, unit="task", leave=False):
             results[index[fut.key]] = fut.result()
+            fut.release()
+    except KilledWorker as exc:
+        raise UnderclothError(f"{desc}: task {exc.task} killed the {exc.allowed_failures + 1} workers that ran it "
+                              "(out of memory? see the `dask worker` logs); finished results are kept, run the "
+                              "same command again to do the rest") from exc
+    except ModuleNotFoundError as exc:
+        raise UnderclothError(f"{desc}: a Dask worker cannot import {exc.name!r}; install undercloth (with its "
+                              "dependencies) on every worker machine") from exc
+    except CancelledError as exc:
+        reason = getattr(exc, "reason", None) or exc
+        raise UnderclothError(f"{desc}: the Dask scheduler at {address} dropped the tasks ({reason}); finished "
+                              "results are kept, run the same command again to do the rest") from exc
+    finally:
+        pending = [f for f in futures if not f.done()]
+        if pending:
+            client.cancel(pending)
     return results
+
+
+def run_concurrently(fn: Callable, items: Sequence[tuple], scheduler: str | None, limit: int) -> list:
+    """Call fn(*item) for every item, up to `limit` at once in threads when the work runs on a Dask cluster
+    (the threads only submit tasks and wait), one after another otherwise; results in item order."""
+    items = list(items)
+    if not is_distributed(scheduler) or len(items) <= 1 or limit <= 1:
+        return [fn(*item) for item in items]
+    with ThreadPoolExecutor(max_workers=min(limit, len(items))) as pool:
+        return list(pool.map(lambda item: fn(*item), items))
 
 
 def chunks(values: Iterable, size: int) -> list[list]:

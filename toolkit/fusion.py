@@ -54,15 +54,23 @@ def unpose_frame(points: np.ndarray, normals: np.ndarray, posed_vertices: np.nda
     return rest, n
 
 
+def thin(part: FusionScan, max_points: int, seed: int = 0) -> FusionScan:
+    """A uniform random subset of at most max_points of a cloud's points, attributes kept aligned."""
+    n = part.points.shape[0]
+    if n <= max_points:
+        return part
+    keep = np.sort(np.random.default_rng(seed).choice(n, max_points, replace=False))
+    return FusionScan(points=part.points[keep], normals=part.normals[keep], labels=part.labels[keep],
+                      colors=None if part.colors is None else part.colors[keep], frame=part.frame[keep])
+
+
 def merge(parts: list[FusionScan], max_points: int, seed: int = 0) -> FusionScan:
     """Concatenate per-frame unposed clouds and subsample uniformly to at most max_points."""
-    pts = np.concatenate([p.points for p in parts])
-    keep = np.arange(pts.shape[0])
-    if pts.shape[0] > max_points:
-        keep = np.sort(np.random.default_rng(seed).choice(pts.shape[0], max_points, replace=False))
     colors = None
     if all(p.colors is not None for p in parts):
-        colors = np.concatenate([p.colors for p in parts])[keep]
-    return FusionScan(points=pts[keep], normals=np.concatenate([p.normals for p in parts])[keep],
-                      labels=np.concatenate([p.labels for p in parts])[keep], colors=colors,
-                      frame=np.concatenate([p.frame for p in parts])[keep])
+        colors = np.concatenate([p.colors for p in parts])
+    whole = FusionScan(points=np.concatenate([p.points for p in parts]),
+                       normals=np.concatenate([p.normals for p in parts]),
+                       labels=np.concatenate([p.labels for p in parts]), colors=colors,
+                       frame=np.concatenate([p.frame for p in parts]))
+    return thin(whole, max_points, seed)

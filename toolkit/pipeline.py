@@ -20,12 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UnderclothError
-from toolkit.executor import chunks, run_tasks
+from toolkit.executor import check_cluster, chunks, is_distributed, run_concurrently, run_tasks, slots
 from toolkit.io_atomic import write_json, write_npy
 
 log = logging.getLogger(__name__)
 
 CLOTH = 1
+SEQUENCES_AT_ONCE = 4
 
 
 @dataclass
@@ -208,7 +209,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it."""
     from toolkit.body.lbs import pose_body
     from toolkit.fit.frame import FrameFit, fit_frame
-    from toolkit.fusion import FusionScan, merge, unpose_frame
+    from toolkit.fusion import FusionScan, merge, thin, unpose_frame
     from toolkit.scan import Scan, write_ply
 
     seq, out = ref.open(), Path(out)
@@ -218,14 +219,16 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     if fu_npz.is_file() and not force:
         return {"reused": True}
     t0 = time.perf_counter()
-    parts = []
+    parts, per_frame = [], math.ceil(max_points / len(frames))
     for frame in frames:
         reg = FrameFit.load(stage_path(out, "registration", seq.name, frame, "npz"))
         scan = seq.load_scan(frame, clean=True)
         posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
-        pts, nrm = unpose_frame(scan.points, scan.normals, posed.vertices, posed.vertex_transforms)
         labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
-        parts.append(FusionScan(pts, nrm, labels, scan.colors, np.full(scan.n_points, frame)))
+        part = thin(FusionScan(scan.points, scan.normals, labels, scan.colors, np.full(scan.n_points, frame)),
+                    per_frame, seed=frame)
+        part.points, part.normals = unpose_frame(part.points, part.normals, posed.vertices, posed.vertex_transforms)
+        parts.append(part)
     fused = merge(parts, max_points)
     colors = None if fused.colors is None else np.clip(fused.colors * 255, 0, 255).astype(np.uint8)
     write_ply(out / "fusion" / "fusion_scan.ply", fused.points * scale, colors=colors, normals=fused.normals)
@@ -323,14 +326,18 @@ def _collect(stage: StageLog, results: list[dict]) -> None:
 
 def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     """Run the five stages on one sequence and write `run.json`; returns its content."""
-    out = Path(out_root) / seq.subject / seq.name
-    ref = SequenceRef(str(seq.dataset.source), seq.subject, seq.name)
+    from toolkit.body.model import SHIPPED, resolve_model_path
+
+    out = Path(out_root).absolute() / seq.subject / seq.name
+    ref = SequenceRef(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name)
     model_name = options.model or seq.dataset.model_name(seq.subject)
+    if model_name not in SHIPPED:
+        model_name = str(resolve_model_path(model_name).absolute())
     cached_model(model_name)
     frames = select_frames(seq.frames, options.frames)
     spec = seq.dataset.spec
-    workers = max(1, options.workers)
-    size = options.chunk or (10 if options.scheduler not in ("local", None, "") else math.ceil(len(frames) / workers))
+    workers = slots(options.workers, options.scheduler)
+    size = options.chunk or (10 if is_distributed(options.scheduler) else math.ceil(len(frames) / workers))
     stages: dict[str, StageLog] = {}
     kw = dict(workers=workers, scheduler=options.scheduler)
     t_all = time.perf_counter()
@@ -384,7 +391,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     previous = _previous_timings(out / "run.json")
     timings = {k: (previous[k] if v.fitted == 0 and k in previous else v.seconds) for k, v in stages.items()}
     run = {
-        "subject": seq.subject, "sequence": seq.name, "dataset": str(seq.dataset.source),
+        "subject": seq.subject, "sequence": seq.name, "dataset": ref.path,
         "kind": seq.kind, "units": seq.units, "fps": seq.fps, "model": model_name,
         "settings": {**asdict(options), "weights": spec["weights"], "refine": spec["refine"],
                      "fusion": spec["fusion"]},
@@ -411,4 +418,6 @@ def fit_path(path: str | Path, out: str | Path, options: FitOptions, subject: st
         seqs = [s for s in seqs if s.name == sequence]
     if not seqs:
         raise UnderclothError(f"{path}: no sequence matches --subject {subject} --sequence {sequence}")
-    return [fit_sequence(s, out, options) for s in seqs]
+    check_cluster(options.scheduler, inputs=[ds.source], outputs=[out])
+    return run_concurrently(fit_sequence, [(s, out, options) for s in seqs], options.scheduler,
+                            SEQUENCES_AT_ONCE)

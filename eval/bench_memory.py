@@ -1,0 +1,98 @@
+"""Benchmark of a fit's peak memory as the number of frames grows (it should stay flat).
+
+    python -m eval.bench_memory [--data ROOT] [--frames 10 100] [--resolution 100000] [--workers 1]
+
+Runs `undercloth fit ROOT --frames 0:N` in a fresh process for each N on the
+first sequence of ROOT (without --data, a synthetic BUFF-like sequence of
+max(N) frames is generated first under --out) and prints, per N, the wall
+time, the kernel's peak resident set of the largest process of the run
+(ru_maxrss; with --workers > 1 the largest of the main and worker processes)
+and the peak sum over the run's process tree sampled every 0.2 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+_MEASURE = ("import resource, subprocess, sys; log = open(sys.argv[1], 'w'); "
+            "rc = subprocess.call(sys.argv[2:], stdout=log, stderr=subprocess.STDOUT); "
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(rc)")
+
+
+def peak_memory(argv: list[str], log: Path, period_s: float = 0.2) -> dict:
+    """Run argv in a child process; wall seconds, peak RSS of its largest process and of its whole tree (MB)."""
+    import psutil
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-c", _MEASURE, str(log), *argv], stdout=subprocess.PIPE, text=True)
+    watch = psutil.Process(proc.pid)
+    tree_peak = 0
+    while proc.poll() is None:
+        try:
+            tree_peak = max(tree_peak, sum(_rss(p) for p in watch.children(recursive=True)))
+        except psutil.NoSuchProcess:
+            pass
+        time.sleep(period_s)
+    out = proc.stdout.read().split()
+    if proc.returncode != 0 or not out:
+        raise RuntimeError(f"{shlex.join(argv)} failed (exit {proc.returncode}); see {log}")
+    return {"seconds": time.perf_counter() - t0, "max_process_mb": int(out[-1]) / 1024,
+            "tree_mb": tree_peak / 2**20}
+
+
+def _rss(p) -> int:
+    import psutil
+
+    try:
+        return p.memory_info().rss
+    except psutil.NoSuchProcess:
+        return 0
+
+
+def synthetic_sequence(root: Path, frames: int, resolution: int) -> Path:
+    """A one-sequence BUFF-like dataset with `frames` frames at `resolution` vertices (reused when present)."""
+    from toolkit.datasets import Dataset
+    from toolkit.synth import SynthConfig, generate
+
+    if (root / "dataset.json").is_file() and len(Dataset(root).sequences()[0].frames) >= frames:
+        return root
+    generate(SynthConfig(out=root, garments=["shortlong"], actions=["hips"], frames=frames, resolution=resolution))
+    return root
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m eval.bench_memory", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", help="dataset root (default: generate one under --out)")
+    p.add_argument("--out", default="out/bench_memory", help="folder for the generated data and the fits")
+    p.add_argument("--frames", type=int, nargs="+", default=[10, 100], help="frame counts to fit (default 10 100)")
+    p.add_argument("--resolution", type=int, default=100_000, help="scan vertices when generating (default 100k)")
+    p.add_argument("--workers", type=int, default=1, help="fit worker processes (default 1)")
+    p.add_argument("--model", help="body model passed to undercloth fit (default: the subject's gender)")
+    args = p.parse_args(argv)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = Path(args.data) if args.data else synthetic_sequence(out / "data", max(args.frames), args.resolution)
+    rows = []
+    for n in args.frames:
+        fit_out = out / f"fit_{n}"
+        cmd = [sys.executable, "-m", "toolkit.cli", "fit", str(data), "--out", str(fit_out), "--frames", f"0:{n}",
+               "--workers", str(args.workers), "--force"] + (["--model", args.model] if args.model else [])
+        print(f"$ {shlex.join(cmd)}", flush=True)
+        r = peak_memory(cmd, out / f"fit_{n}.log")
+        rows.append((n, r))
+        print(f"  {n} frames: {r['seconds']:.0f} s, peak RSS {r['max_process_mb']:.0f} MB (largest process), "
+              f"{r['tree_mb']:.0f} MB (process tree, sampled)", flush=True)
+    print("\nframes  wall_s  peak_rss_process_MB  peak_rss_tree_MB")
+    for n, r in rows:
+        print(f"{n:6d}  {r['seconds']:6.0f}  {r['max_process_mb']:19.0f}  {r['tree_mb']:16.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
