@@ -46,6 +46,10 @@ class ScalarFactor:
             return self._lu.solve(b)
         x = np.zeros_like(b)
         self._chol.solve(b, x)
+        if b.ndim == 2:
+            # cholespy 2.2 never frees its (N, k) right-hand-side buffer in its destructor, only when a later
+            # solve has another column count: a one-column solve shrinks what each factor leaks to N doubles
+            self._chol.solve(np.zeros(self.n), np.zeros(self.n))
         return x
 
 
