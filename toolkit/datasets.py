@@ -305,10 +305,9 @@ class Sequence:
 
     def frames_every(self, period_s: float) -> list[int]:
         """The first frame of each `period_s`-long window from the first frame (fusion sampling)."""
-        t = (np.asarray(self.frames) - self.frames[0]) / self.fps
-        bucket = np.floor(t / period_s + 1e-9).astype(np.int64)
-        keep = np.concatenate([[True], bucket[1:] != bucket[:-1]])
-        return [f for f, k in zip(self.frames, keep) if k]
+        from toolkit.fusion import sample_frames
+
+        return sample_frames(self.frames, self.fps, period_s)
 
     def scan_path(self, frame: int) -> Path:
         self.frame_index(frame)
