@@ -54,7 +54,7 @@ fusion: {sample_period_s: 0.3333333333333333}
 segmentation:
   fit_points: 20000
   max_modes: 8
-  bic_margin: 0.02
+  bic_margin: 0.01
   skin_lift: 1.0
   garment_share: 0.2
   shared_share: 0.15
