@@ -124,6 +124,26 @@ def _mean_scores(rows: list[dict]) -> dict:
             "iou": {c: float(np.mean([r["iou"][c] for r in rows if c in r["iou"]])) for c in classes}}
 
 
+def print_summary(results: list[dict]) -> None:
+    """Means over sequences per garment code and overall: accuracy and IoU per variant, hand/foot errors,
+    and the median MRF solve time over all frames."""
+    garments = sorted({r["sequence"].partition("_")[0] for r in results})
+    for g in (*garments, None):
+        rows = [r for r in results if g is None or r["sequence"].partition("_")[0] == g]
+        print(f"summary {g or 'all'} ({len(rows)} sequences):")
+        for name in (*VARIANTS, "colour_only"):
+            classes = sorted({c for r in rows for c in r[name]["iou"]}, key=CLASS_NAMES.index)
+            iou = " ".join(f"{c} {np.mean([r[name]['iou'][c] for r in rows if c in r[name]['iou']]):.3f}"
+                           for c in classes)
+            err = "".join(f"  {p} err {100 * np.mean([r['part_error'][name][p] for r in rows]):.2f}%"
+                          for p in ("hands", "feet") if name in VARIANTS)
+            print(f"  {name:14s} acc {100 * np.mean([r[name]['accuracy'] for r in rows]):.2f}%  IoU {iou}{err}")
+    solve = np.concatenate([r["solve_s"] for r in results])
+    frame = np.concatenate([r["frame_s"] for r in results])
+    print(f"MRF solve median {1e3 * np.median(solve):.1f} ms (max {1e3 * solve.max():.1f} ms) over {solve.size} "
+          f"frames; whole frame median {1e3 * np.median(frame):.0f} ms (machine shared)")
+
+
 def main(argv: list[str] | None = None) -> int:
     from toolkit.body.model import load_model
     from toolkit.datasets import Dataset
@@ -169,11 +189,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"  IoU {iou}{extra}")
         print(f"  median MRF solve {1e3 * np.median(r['solve_s']):.1f} ms, median frame "
               f"{1e3 * np.median(r['frame_s']):.1f} ms ({model.n_vertices} vertices)")
-    solve = np.concatenate([r["solve_s"] for r in results])
-    means = "  ".join(f"{name} {100 * np.mean([r[name]['accuracy'] for r in results]):.2f}%"
-                      for name in (*VARIANTS, "colour_only"))
-    print(f"all: median MRF solve {1e3 * np.median(solve):.1f} ms over {solve.size} frames "
-          f"(machine shared); mean accuracy {means}")
+    print_summary(results)
     if args.json:
         from toolkit.io_atomic import write_json
 
