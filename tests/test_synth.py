@@ -95,13 +95,13 @@ def test_inria_layout(inria_root):
         assert labels.shape == (ply.n_vertices,)
 
 
-def test_same_seed_same_bytes(tmp_path):
-    cfg = dict(frames=2, resolution=3000)
-    generate(_cfg(tmp_path / "a", **cfg), progress=False)
-    generate(_cfg(tmp_path / "b", **cfg), progress=False)
-    generate(_cfg(tmp_path / "c", seed=4, **cfg), progress=False)
+def test_same_seed_same_bytes_with_any_workers(tmp_path):
+    cfg = dict(frames=3, resolution=3000)
+    generate(_cfg(tmp_path / "a", workers=1, **cfg), progress=False)
+    generate(_cfg(tmp_path / "b", workers=2, **cfg), progress=False)
+    generate(_cfg(tmp_path / "c", seed=4, workers=1, **cfg), progress=False)
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
-    assert len(files) >= 8
+    assert len(files) >= 11
     for rel in files:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
     scan_rel = Path("sequences/00001/shortlong_hips/shortlong_hips.000001.ply")

@@ -29,10 +29,11 @@ class WaveField:
         return np.sin(arg), np.cos(arg)
 
     def at(self, basis: tuple[np.ndarray, np.ndarray], t: float) -> np.ndarray:
-        """Field values (N,) at time t from `basis(x)` (same as calling the field at x)."""
+        """Field values (N,) at time t from `basis(x)` (same as calling the field at x; in the basis'
+        float type)."""
         sin, cos = basis
         c = self.a / np.sqrt(0.5 * self.k.shape[0])
-        return sin @ (np.cos(self.w * t) * c) + cos @ (np.sin(self.w * t) * c)
+        return sin @ (np.cos(self.w * t) * c).astype(sin.dtype) + cos @ (np.sin(self.w * t) * c).astype(cos.dtype)
 
 
 def wave_field(rng: np.random.Generator, n_waves: int, wavelength: tuple[float, float],

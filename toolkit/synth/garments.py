@@ -81,7 +81,7 @@ class Outfit:
     tube_wrinkles: WaveField
     fold_phase: np.ndarray = field(default_factory=lambda: np.zeros(24))
     folds: list = field(default_factory=list)
-    normal_ops: dict = field(default_factory=dict)
+    topology: dict = field(default_factory=dict)
 
 
 def _known(u: np.ndarray) -> np.ndarray:
@@ -250,7 +250,7 @@ def make_outfit(code: str, rig: Rig, subject: Subject, rng: np.random.Generator,
 class Surface:
     """The clothed person at one instant: vertices (V, 3), faces (M, 3), unit normals (V, 3), labels
     (V,), albedo HSV (V, 3), hidden (V,) bool (covered by a tube, never scanned), body (V,) bool
-    (vertex of the subdivided body, the rest belong to tubes), adjacency (V, V) sparse 0/1 edges."""
+    (vertex of the subdivided body, the rest belong to tubes), and its fixed topology."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -259,7 +259,33 @@ class Surface:
     albedo: np.ndarray
     hidden: np.ndarray
     body: np.ndarray
-    adjacency: object = None
+    topology: "Topology"
+
+
+@dataclass
+class Topology:
+    """What stays fixed over a sequence for a clothed surface of N vertices: its vertex-normal
+    operator, adjacency (N, N) sparse 0/1 edges, a coarse occluder (faces (Mc, 3) over the same
+    vertices: the base body's triangles and the tubes) and anchors (N, 3), the occluder vertices
+    each vertex is interpolated from (its own neighbourhood on the occluder), probe (N,) bool a fixed
+    pseudo-random third of the vertices (those whose visibility is cast, the others vote)."""
+
+    normals: NormalOperator
+    adjacency: object
+    occluder_faces: np.ndarray
+    anchors: np.ndarray
+    probe: np.ndarray
+
+
+def surface_topology(rig: Rig, faces: np.ndarray, n_vertices: int, has_tubes: bool) -> Topology:
+    """The fixed operators of a clothed surface: fine body faces followed by tube faces (M, 3) over
+    n_vertices (the body's fine vertices first)."""
+    tube_v = np.arange(rig.n_fine, n_vertices)
+    return Topology(normals=NormalOperator(faces, n_vertices) if has_tubes else rig.fine_normals,
+                    adjacency=adjacency(faces, n_vertices),
+                    occluder_faces=np.concatenate([rig.sub.coarse_faces, faces[rig.faces.shape[0]:]]),
+                    anchors=np.concatenate([rig.sub.anchors, np.repeat(tube_v[:, None], 3, axis=1)]),
+                    probe=((np.arange(n_vertices, dtype=np.int64) * 2654435761) >> 7) % 3 == 0)
 
 
 FOLD_JOINTS = ("left_elbow", "right_elbow", "left_knee", "right_knee")
@@ -340,21 +366,18 @@ def clothed_surface(rig: Rig, outfit: Outfit, posed_base: np.ndarray, lagged_bas
                     spin_rate: float) -> Surface:
     """The clothed surface at time t (s) from the posed base body (Nb, 3), its lagged copy (Nb, 3), the
     pose (24, 3) and the posed (and lagged) pelvis joint (3,)."""
-    S = rig.sub.S
-    body = S @ posed_base
     nb = rig.base_normals(posed_base)
-    n = S @ nb
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    dressed = outfit.label > 0
-    h = outfit.thickness + (0.2 * outfit.looseness * outfit.thickness) * (S @ np.tanh(outfit.wrinkles(rig.base_rest, t))) \
+    wrinkle = np.tanh(outfit.wrinkles(rig.base_rest, t))
+    fine = np.ascontiguousarray((rig.sub.S @ np.column_stack([posed_base, nb, lagged_base - posed_base, wrinkle])).T)
+    body, n, lag = fine[0:3], fine[3:6], fine[6:9]
+    n /= np.maximum(np.sqrt((n * n).sum(axis=0)), 1e-12)
+    h = outfit.thickness + (0.2 * outfit.looseness * outfit.thickness) * fine[9] \
         + _fold_field(rig, outfit, pose) * (0.3 + 0.7 * outfit.looseness)
-    h = np.where(dressed, np.maximum(h, np.minimum(outfit.thickness, MIN_THICKNESS_M)), 0.0)
-    lag = S @ (lagged_base - posed_base)
-    lag -= np.einsum("nk,nk->n", lag, n)[:, None] * n
-    lag *= outfit.looseness[:, None]
-    size = np.linalg.norm(lag, axis=1)
-    lag *= (np.minimum(size, 0.5 * h) / np.maximum(size, 1e-12))[:, None]
-    verts = body + n * h[:, None] + lag
+    h = np.where(outfit.label > 0, np.maximum(h, np.minimum(outfit.thickness, MIN_THICKNESS_M)), 0.0)
+    lag -= (lag * n).sum(axis=0) * n
+    size = np.sqrt((lag * lag).sum(axis=0)) * outfit.looseness
+    lag *= outfit.looseness * np.minimum(size, 0.5 * h) / np.maximum(size, 1e-12)
+    verts = np.ascontiguousarray((body + n * h + lag).T)
     faces = rig.faces
     labels = outfit.label.copy()
     albedo = outfit.albedo
@@ -373,14 +396,13 @@ def clothed_surface(rig: Rig, outfit: Outfit, posed_base: np.ndarray, lagged_bas
         offset += tv.shape[0]
     V = np.concatenate(parts_v)
     F = np.concatenate(parts_f)
-    if V.shape[0] not in outfit.normal_ops:
-        outfit.normal_ops[V.shape[0]] = (NormalOperator(F, V.shape[0]) if outfit.tubes else rig.fine_normals,
-                                         adjacency(F, V.shape[0]))
-    normal_op, adj = outfit.normal_ops[V.shape[0]]
-    normals = normal_op(V)
+    if V.shape[0] not in outfit.topology:
+        outfit.topology[V.shape[0]] = surface_topology(rig, F, V.shape[0], bool(outfit.tubes))
+    topo = outfit.topology[V.shape[0]]
+    normals = topo.normals(V)
     is_body = np.zeros(V.shape[0], bool)
     is_body[:rig.n_fine] = True
     hidden_all = np.zeros(V.shape[0], bool)
     hidden_all[:rig.n_fine] = hidden
     return Surface(vertices=V, faces=F, normals=normals, labels=np.concatenate(parts_l),
-                   albedo=np.concatenate(parts_a), hidden=hidden_all, body=is_body, adjacency=adj)
+                   albedo=np.concatenate(parts_a), hidden=hidden_all, body=is_body, topology=topo)

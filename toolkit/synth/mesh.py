@@ -13,11 +13,15 @@ from scipy.sparse.csgraph import dijkstra
 @dataclass
 class Subdivision:
     """Linear n-fold edge-split subdivision: fine vertices = S @ base vertices (the surface is
-    unchanged). S (Nf, Nb) sparse, faces (Ff, 3) of the fine mesh, level n."""
+    unchanged). S (Nf, Nb) sparse, faces (Ff, 3) of the fine mesh, level n; coarse_faces (Fb, 3) the
+    base triangles over the fine vertices at their corners; anchors (Nf, 3) per fine vertex the fine
+    indices of the base corners it is interpolated from (repeated when fewer than 3)."""
 
     S: sp.csr_matrix
     faces: np.ndarray
     n: int
+    coarse_faces: np.ndarray
+    anchors: np.ndarray
 
 
 def subdivide(F: np.ndarray, n_base: int, n: int) -> Subdivision:
@@ -53,29 +57,45 @@ def subdivide(F: np.ndarray, n_base: int, n: int) -> Subdivision:
     tri_dn = np.stack([lattice[a + 1, b], lattice[a + 1, b + 1], lattice[a, b + 1]], axis=1)
     local = np.concatenate([tri_up, tri_dn])
     faces = inverse[:, local].reshape(-1, 3)
-    return Subdivision(S=S, faces=faces, n=n)
+    vid, weight = uniq[:, :3], uniq[:, 3]
+    corners = np.full(n_base + 1, -1, np.int64)
+    at_corner = np.flatnonzero(weight == n)
+    corners[vid[at_corner, 0]] = at_corner
+    anchors = corners[np.where(vid == n_base, vid[:, :1], vid)]
+    return Subdivision(S=S, faces=faces, n=n, coarse_faces=corners[F], anchors=anchors)
 
 
 class NormalOperator:
-    """Area-weighted vertex normals of a fixed-topology mesh F (M, 3) over N vertices, as one
-    sparse product per call."""
+    """Area-weighted vertex normals of a fixed-topology mesh F (M, 3) over N vertices: face normals
+    in float32 from per-coordinate gathers, summed onto the vertices by one sparse product."""
 
     def __init__(self, F: np.ndarray, n_vertices: int):
         self.F = np.asarray(F, dtype=np.int64)
         m = self.F.shape[0]
-        self.incidence = sp.csr_matrix((np.ones(3 * m), (self.F.reshape(-1), np.repeat(np.arange(m), 3))),
+        self.corners = tuple(np.ascontiguousarray(self.F[:, k]) for k in range(3))
+        self.incidence = sp.csr_matrix((np.ones(3 * m, np.float32), (self.F.reshape(-1), np.repeat(np.arange(m), 3))),
                                        shape=(n_vertices, m))
 
     def face_normals(self, V: np.ndarray) -> np.ndarray:
-        """Unnormalised face normals (M, 3) (length = twice the area)."""
-        V = V.astype(np.float32)
-        a, b, c = V[self.F[:, 0]], V[self.F[:, 1]], V[self.F[:, 2]]
-        return np.cross(b - a, c - a).astype(np.float64)
+        """Unnormalised face normals (M, 3) float32 (length = twice the area)."""
+        a, b, c = self.corners
+        out = np.empty((a.size, 3), np.float32)
+        e1, e2 = [], []
+        for k in range(3):
+            x = np.ascontiguousarray(V[:, k], dtype=np.float32)
+            xa = x[a]
+            e1.append(x[b] - xa)
+            e2.append(x[c] - xa)
+        for k in range(3):
+            i, j = (k + 1) % 3, (k + 2) % 3
+            np.subtract(e1[i] * e2[j], e1[j] * e2[i], out=out[:, k])
+        return out
 
     def __call__(self, V: np.ndarray) -> np.ndarray:
-        """Unit vertex normals (N, 3) of vertices V (N, 3)."""
+        """Unit vertex normals (N, 3) float32 of vertices V (N, 3)."""
         n = self.incidence @ self.face_normals(V)
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        n /= np.maximum(np.sqrt(np.einsum("nk,nk->n", n, n)), np.float32(1e-30))[:, None]
+        return n
 
 
 def edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
@@ -117,44 +137,79 @@ def smooth_vertex_field(F: np.ndarray, n_vertices: int, values: np.ndarray, iter
     return out
 
 
-def cluster_vertices(V: np.ndarray, F: np.ndarray, cell: np.ndarray):
-    """Vertex clustering with a per-vertex cell size (N,) (0 = the vertex stays on its own): vertices
-    whose cells (and sizes) coincide merge into their mean. Returns (cluster (N,) index of each
-    vertex's cluster, n_clusters, faces (M', 3) of the clustered mesh with degenerate and repeated
-    faces removed)."""
+def _groups(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Groups of equal values of key (K,) int, numbered in increasing order of value: (inverse (K,)
+    each entry's group, order (K,) the entries sorted by group, starts (G,) where each group begins
+    in `order`)."""
+    order = np.argsort(key)
+    k = key[order]
+    new = np.empty(k.size, bool)
+    new[:1] = True
+    np.not_equal(k[1:], k[:-1], out=new[1:])
+    inverse = np.empty(k.size, np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return inverse, order, np.flatnonzero(new)
+
+
+def _sorted3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Element-wise sort of three arrays (K,): (smallest, middle, largest)."""
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    return np.minimum(lo, c), np.maximum(lo, np.minimum(hi, c)), np.maximum(hi, c)
+
+
+@dataclass
+class Clustering:
+    """Vertices merged into clusters: cluster (N,) each vertex's cluster, n clusters, faces (M', 3)
+    of the clustered mesh, order (N,) the vertices sorted by cluster and starts (n,) where each
+    cluster begins in `order`."""
+
+    cluster: np.ndarray
+    n: int
+    faces: np.ndarray
+    order: np.ndarray
+    starts: np.ndarray
+
+    def mean(self, values: np.ndarray) -> np.ndarray:
+        """Mean of per-vertex values (N, C) over each cluster -> (n, C)."""
+        indptr = np.append(self.starts, self.order.size)
+        weight = np.repeat(1.0 / np.diff(indptr), np.diff(indptr))
+        return sp.csr_matrix((weight, self.order, indptr), shape=(self.n, self.order.size)) @ values
+
+    def majority(self, labels: np.ndarray, n_labels: int) -> np.ndarray:
+        """Most frequent label (n,) among each cluster's vertices (labels (N,) in 0..n_labels-1)."""
+        counts = np.bincount(self.cluster * n_labels + labels, minlength=self.n * n_labels)
+        return counts.reshape(self.n, n_labels).argmax(axis=1)
+
+
+def cluster_vertices(V: np.ndarray, F: np.ndarray, size: np.ndarray, level: np.ndarray) -> Clustering:
+    """Vertex clustering on grids of several cell sizes: vertex i falls in the grid of cell size
+    size[level[i]] (size (L,) m, level (N,) int, -1 = the vertex stays on its own); vertices in the
+    same cell of the same grid merge. The clustered faces have degenerate and repeated faces removed."""
     n = V.shape[0]
-    merge = np.flatnonzero(cell > 0)
-    cluster = np.arange(n)
+    merge = np.flatnonzero(level >= 0)
     if merge.size == 0:
-        return cluster, n, F
-    levels, level = np.unique(cell[merge], return_inverse=True)
-    q = np.floor(V[merge] / levels[level][:, None]).astype(np.int64)
-    q -= q.min(axis=0)
-    key = ((level.astype(np.int64) * (1 << 20) + q[:, 0]) * (1 << 20) + q[:, 1]) * (1 << 20) + q[:, 2]
-    _, inverse = np.unique(key, return_inverse=True)
-    alone = np.flatnonzero(cell <= 0)
+        return Clustering(cluster=np.arange(n), n=n, faces=F, order=np.arange(n), starts=np.arange(n))
+    alone = np.flatnonzero(level < 0)
+    lv = level[merge].astype(np.int64)
+    inv_size = 1.0 / np.asarray(size, dtype=np.float64)[lv]
+    key = lv
+    for k in range(3):
+        q = np.floor(V[merge, k] * inv_size).astype(np.int64)
+        q -= q.min()
+        key = key * (int(q.max()) + 1) + q
+    inverse, order, starts = _groups(key)
+    cluster = np.empty(n, np.int64)
     cluster[alone] = np.arange(alone.size)
-    cluster[merge] = alone.size + inverse.reshape(-1)
-    m = alone.size + int(inverse.max()) + 1
-    touched = np.zeros(n, bool)
-    touched[merge] = True
-    f = cluster[F]
-    good = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
-    near = good & touched[F].any(axis=1)
-    canon = np.sort(f[near], axis=1)
-    _, keep = np.unique((canon[:, 0] * m + canon[:, 1]) * m + canon[:, 2], return_index=True)
-    return cluster, m, np.concatenate([f[good & ~near], f[near][np.sort(keep)]])
-
-
-def cluster_mean(cluster: np.ndarray, n_clusters: int, values: np.ndarray) -> np.ndarray:
-    """Mean of per-vertex values (N, C) over each cluster -> (n_clusters, C)."""
-    counts = np.bincount(cluster, minlength=n_clusters).astype(np.float64)
-    out = np.stack([np.bincount(cluster, weights=values[:, c], minlength=n_clusters)
-                    for c in range(values.shape[1])], axis=1)
-    return out / counts[:, None]
-
-
-def cluster_majority(cluster: np.ndarray, n_clusters: int, labels: np.ndarray, n_labels: int) -> np.ndarray:
-    """Most frequent label (n_clusters,) among each cluster's vertices (labels (N,) in 0..n_labels-1)."""
-    counts = np.bincount(cluster * n_labels + labels, minlength=n_clusters * n_labels)
-    return counts.reshape(n_clusters, n_labels).argmax(axis=1)
+    cluster[merge] = alone.size + inverse
+    m = alone.size + starts.size
+    f = [cluster[F[:, k]] for k in range(3)]
+    good = (f[0] != f[1]) & (f[1] != f[2]) & (f[2] != f[0])
+    touched = level >= 0
+    near = good & (touched[F[:, 0]] | touched[F[:, 1]] | touched[F[:, 2]])
+    a, b, c = _sorted3(*(x[near] for x in f))
+    _, f_order, f_starts = _groups((a * m + b) * m + c)
+    first = np.flatnonzero(near)[np.sort(np.minimum.reduceat(f_order, f_starts))] if f_starts.size else f_starts
+    kept = np.concatenate([np.flatnonzero(good & ~near), first])
+    return Clustering(cluster=cluster, n=m, faces=np.stack([x[kept] for x in f], axis=1),
+                      order=np.concatenate([alone, merge[order]]),
+                      starts=np.concatenate([np.arange(alone.size), alone.size + starts]))

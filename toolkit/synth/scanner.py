@@ -10,7 +10,7 @@ import numpy as np
 from toolkit.geometry import RayScene
 from toolkit.synth.fields import WaveField, wave_field
 from toolkit.synth.garments import Surface
-from toolkit.synth.mesh import cluster_majority, cluster_mean, cluster_vertices
+from toolkit.synth.mesh import cluster_vertices
 from toolkit.synth.motion import J
 from toolkit.synth.subject import Rig
 
@@ -46,50 +46,60 @@ def ring_cameras(n_around: int = 8, rng: np.random.Generator | None = None) -> n
     return np.concatenate(cams)
 
 
-def _cast_visible(V: np.ndarray, n: np.ndarray, scene: RayScene, cameras: np.ndarray, idx: np.ndarray,
-                  rounds: int) -> np.ndarray:
+def _cast_visible(V: np.ndarray, n: np.ndarray, occluder: RayScene, own: tuple[np.ndarray, np.ndarray],
+                  cameras: np.ndarray, idx: np.ndarray, rounds: int) -> np.ndarray:
     """Which of the vertices idx (K,) are seen: each is tried against its best-facing camera first,
-    then the next best, `rounds` times; returns (K,) bool."""
+    then the next best, `rounds` times; a ray is clear when it first meets the occluder no nearer
+    than VISIBLE_EPS_M before the vertex or on the vertex's own neighbourhood there (own = occluder
+    faces (Mc, 3), anchors (N, 3)). Returns (K,) bool."""
+    faces, anchors = own
     v, nv = V[idx].astype(np.float32), n[idx].astype(np.float32)
     cams = cameras.astype(np.float32)
-    rel_sq = (np.einsum("nk,nk->n", v, v)[:, None] - 2 * v @ cams.T + np.einsum("kc,kc->k", cams, cams)[None])
-    inv = 1.0 / np.sqrt(np.maximum(rel_sq, 1e-12))
-    cos = (nv @ cams.T - np.einsum("nk,nk->n", v, nv)[:, None]) * inv
+    rel_sq = np.einsum("nk,nk->n", v, v)[:, None] - 2 * v @ cams.T + np.einsum("kc,kc->k", cams, cams)[None]
+    cos = (nv @ cams.T - np.einsum("nk,nk->n", v, nv)[:, None]) / np.sqrt(np.maximum(rel_sq, 1e-12))
     seen = np.zeros(idx.size, bool)
     todo = np.arange(idx.size)
     for _ in range(min(rounds, cameras.shape[0])):
-        cam = np.argmax(cos[todo], axis=1)
-        ok = cos[todo, cam] > MIN_COS
+        c = cos[todo]
+        cam = np.argmax(c, axis=1)
+        ok = c[np.arange(todo.size), cam] > MIN_COS
         todo, cam = todo[ok], cam[ok]
         if todo.size == 0:
             break
         origin = cameras[cam]
-        dist = 1.0 / inv[todo, cam].astype(np.float64)
-        d = (V[idx[todo]] - origin) / dist[:, None]
-        hit = scene.cast(origin, d).t_hit >= dist - VISIBLE_EPS_M
-        seen[todo[hit]] = True
+        d = V[idx[todo]] - origin
+        dist = np.sqrt(np.einsum("nk,nk->n", d, d))
+        hits = occluder.cast(origin, d / dist[:, None])
+        clear = hits.t_hit >= dist - VISIBLE_EPS_M
+        short = np.flatnonzero(~clear & (hits.face >= 0))
+        near = faces[hits.face[short]][:, :, None] == anchors[idx[todo[short]]][:, None, :]
+        clear[short[near.any(axis=(1, 2))]] = True
+        seen[todo[clear]] = True
         cos[todo, cam] = -1.0
-        todo = todo[~hit]
+        todo = todo[~clear]
     return seen
 
 
 def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, rounds: int = 3) -> np.ndarray:
     """Vertices (V,) bool seen by a camera that they face (cos > MIN_COS) with nothing in between.
-    Rays are cast for a fixed pseudo-random third of the candidates; the others take the majority
-    of their probed neighbours (or are cast themselves when they have none)."""
-    V, n, A = surface.vertices, surface.normals, surface.adjacency
-    scene = RayScene(V, surface.faces)
-    i = np.arange(V.shape[0], dtype=np.int64)
-    probe = candidates & (((i * 2654435761) >> 7) % 3 == 0)
+    Occlusion is tested against the coarse occluder of the surface's topology (the base body's
+    triangles through the same vertices, and the tubes), which is much cheaper to build than the
+    full surface. Rays are cast for the topology's probe third of the candidates; the others take
+    the majority of their probed neighbours (or are cast themselves when they have none)."""
+    V, n, topo = surface.vertices, surface.normals, surface.topology
+    A = topo.adjacency
+    scene = RayScene(V, topo.occluder_faces)
+    own = (topo.occluder_faces, topo.anchors)
+    probe = candidates & topo.probe
     seen = np.zeros(V.shape[0], bool)
     pidx = np.flatnonzero(probe)
-    seen[pidx] = _cast_visible(V, n, scene, cameras, pidx, rounds)
+    seen[pidx] = _cast_visible(V, n, scene, own, cameras, pidx, rounds)
     tested = A @ probe.astype(np.float32)
     vis = A @ seen.astype(np.float32)
     rest = candidates & ~probe
     seen |= rest & (tested > 0) & (vis >= 0.5 * tested)
     lone = np.flatnonzero(rest & (tested == 0))
-    seen[lone] = _cast_visible(V, n, scene, cameras, lone, rounds)
+    seen[lone] = _cast_visible(V, n, scene, own, cameras, lone, rounds)
     return seen
 
 
@@ -112,7 +122,8 @@ def hole_model(rig: Rig, rng: np.random.Generator) -> HoleModel:
     for c in centers:
         static |= np.linalg.norm(rig.rest - c, axis=1) < rng.uniform(0.04, 0.06)
     patches = wave_field(rng, 6, (0.3, 0.6), speed=1.0)
-    return HoleModel(static=static, patches=patches, patch_basis=patches.basis(rig.rest))
+    return HoleModel(static=static, patches=patches,
+                     patch_basis=tuple(b.astype(np.float32) for b in patches.basis(rig.rest)))
 
 
 def holes(surface: Surface, rig: Rig, model: HoleModel, rng: np.random.Generator, n_patches: int) -> np.ndarray:
@@ -124,30 +135,44 @@ def holes(surface: Surface, rig: Rig, model: HoleModel, rng: np.random.Generator
     out[:nf] |= rig.head & (n[:nf, 1] > rng.uniform(0.55, 0.8))
     out[:nf] |= model.static
     count = int(rng.integers(1, n_patches + 1)) if n_patches > 0 else 0
-    for c in V[rng.integers(0, V.shape[0], size=count)]:
-        d = V - c
-        out |= np.einsum("nk,nk->n", d, d) < rng.uniform(0.012, 0.045) ** 2
+    if count:
+        xyz = [np.ascontiguousarray(V[:, k], dtype=np.float32) for k in range(3)]
+        for c in V[rng.integers(0, V.shape[0], size=count)].astype(np.float32):
+            d2 = np.square(xyz[0] - c[0])
+            d2 += np.square(xyz[1] - c[1])
+            d2 += np.square(xyz[2] - c[2])
+            out |= d2 < np.float32(rng.uniform(0.012, 0.045) ** 2)
     return out
 
 
 def hsv_to_rgb(hsv: np.ndarray) -> np.ndarray:
-    """Convert colours (N, 3) from HSV to RGB, all in [0, 1]."""
-    h = (hsv[:, 0] % 1.0)[:, None] * 6
-    s, v = np.clip(hsv[:, 1:2], 0, 1), np.clip(hsv[:, 2:3], 0, 1)
-    k = (np.array([5.0, 3.0, 1.0]) + h) % 6
-    return v - v * s * np.clip(np.minimum(k, 4 - k), 0, 1)
+    """Convert colours (N, 3) from HSV to RGB, all in [0, 1] (in the input's float type)."""
+    one = hsv.dtype.type(1)
+    h = hsv[:, 0] - np.floor(hsv[:, 0])
+    h *= hsv.dtype.type(6)
+    v = np.clip(hsv[:, 2], 0, one)
+    vs = v * np.clip(hsv[:, 1], 0, one)
+    out = np.empty_like(hsv)
+    for c, offset in enumerate((5, 3, 1)):
+        k = h + hsv.dtype.type(offset)
+        k -= hsv.dtype.type(6) * (k >= 6)
+        f = np.minimum(k, 4 - k)
+        np.clip(f, 0, one, out=f)
+        out[:, c] = v - vs * f
+    return out
 
 
 def shade(albedo_hsv: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """RGB colours (N, 3) in [0, 1]: albedo lit by fixed studio lights plus illumination noise in HSV
-    (per-vertex value and saturation jitter, a small hue jitter, a per-frame gain)."""
-    L = LIGHTS / np.linalg.norm(LIGHTS, axis=1, keepdims=True)
-    lit = 0.38 + np.clip(normals @ L.T, 0, None) @ LIGHT_WEIGHTS
-    jitter = rng.standard_normal((albedo_hsv.shape[0], 3), dtype=np.float32) * np.float32([0.006, 0.04, 0.035])
-    hsv = np.empty_like(albedo_hsv)
-    hsv[:, 0] = albedo_hsv[:, 0] + jitter[:, 0]
-    hsv[:, 1] = albedo_hsv[:, 1] * (1 + jitter[:, 1])
-    hsv[:, 2] = albedo_hsv[:, 2] * lit * rng.uniform(0.93, 1.07) * (1 + jitter[:, 2])
+    """RGB colours (N, 3) float32 in [0, 1]: albedo lit by fixed studio lights plus illumination noise
+    in HSV (per-vertex value and saturation jitter, a small hue jitter, a per-frame gain)."""
+    L = (LIGHTS / np.linalg.norm(LIGHTS, axis=1, keepdims=True)).astype(np.float32)
+    lit = np.float32(0.38) + np.clip(normals.astype(np.float32) @ L.T, 0, None) @ LIGHT_WEIGHTS.astype(np.float32)
+    jitter = rng.standard_normal((3, albedo_hsv.shape[0]), dtype=np.float32)
+    lit *= np.float32(rng.uniform(0.93, 1.07))
+    hsv = np.empty(albedo_hsv.shape, np.float32)
+    hsv[:, 0] = albedo_hsv[:, 0] + np.float32(0.006) * jitter[0]
+    hsv[:, 1] = albedo_hsv[:, 1] * (1 + np.float32(0.04) * jitter[1])
+    hsv[:, 2] = albedo_hsv[:, 2] * lit * (1 + np.float32(0.035) * jitter[2])
     return hsv_to_rgb(hsv)
 
 
@@ -164,13 +189,13 @@ class ScanFrame:
 def _submesh(F: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Indices (K,) of kept vertices that are used by a fully kept face, and those faces (M', 3)
     renumbered to 0..K-1."""
-    inside = keep[F].all(axis=1)
+    Fi = F[keep[F[:, 0]] & keep[F[:, 1]] & keep[F[:, 2]]]
     used = np.zeros(keep.shape[0], bool)
-    used[F[inside].reshape(-1)] = True
+    used[Fi] = True
     idx = np.flatnonzero(used)
-    remap = np.full(keep.shape[0], -1, np.int64)
+    remap = np.empty(keep.shape[0], np.int64)
     remap[idx] = np.arange(idx.size)
-    return idx, remap[F[inside]]
+    return idx, remap[Fi]
 
 
 def scan(surface: Surface, rig: Rig, hole: HoleModel, settings: ScannerSettings, rng: np.random.Generator,
@@ -182,20 +207,22 @@ def scan(surface: Surface, rig: Rig, hole: HoleModel, settings: ScannerSettings,
     V, n, labels = surface.vertices[idx], surface.normals[idx], surface.labels[idx]
     colors = shade(surface.albedo[idx], n, rng) if settings.colour else None
     if settings.cell_m > 0 or settings.patch_cell_m > 0:
-        field = np.zeros(surface.vertices.shape[0])
-        field[:rig.n_fine] = hole.patches.at(hole.patch_basis, t)
-        coarse = field[idx] > 1.0
-        cell = np.where(coarse, settings.patch_cell_m, settings.cell_m) * rng.uniform(0.92, 1.08)
-        cluster, nc, F = cluster_vertices(V, F, cell)
-        mean = cluster_mean(cluster, nc, np.concatenate([V, n] + ([colors] if colors is not None else []), axis=1))
-        V, n = mean[:, :3], mean[:, 3:6]
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        body = idx < rig.n_fine
+        coarse = np.zeros(idx.size, bool)
+        coarse[body] = (hole.patches.at(hole.patch_basis, t) > 1.0)[idx[body]]
+        level = np.where(coarse, 1, 0 if settings.cell_m > 0 else -1)
+        size = np.array([settings.cell_m, settings.patch_cell_m]) * rng.uniform(0.92, 1.08)
+        clusters = cluster_vertices(V, F, size, level)
+        mean = clusters.mean(np.concatenate([V, n] + ([colors] if colors is not None else []), axis=1))
+        labels = clusters.majority(labels, 4)
+        idx, F = _submesh(clusters.faces, np.ones(clusters.n, bool))
+        mean, labels = mean[idx], labels[idx]
+        V, n = mean[:, :3], mean[:, 3:6].astype(np.float32)
+        n /= np.maximum(np.sqrt(np.einsum("nk,nk->n", n, n)), np.float32(1e-12))[:, None]
         colors = mean[:, 6:] if colors is not None else None
-        labels = cluster_majority(cluster, nc, labels, 4)
-        idx, F = _submesh(F, np.ones(nc, bool))
-        V, n, labels = V[idx], n[idx], labels[idx]
-        colors = colors[idx] if colors is not None else None
-    tangent = rng.normal(0, 0.3 * settings.noise_m, V.shape)
+    noise = rng.standard_normal((V.shape[0], 4), dtype=np.float32)
+    tangent = noise[:, :3] * np.float32(0.3 * settings.noise_m)
     tangent -= np.einsum("nk,nk->n", tangent, n)[:, None] * n
-    V = V + n * rng.normal(0, settings.noise_m, V.shape[0])[:, None] + tangent
+    tangent += n * (noise[:, 3:] * np.float32(settings.noise_m))
+    V = V + tangent
     return ScanFrame(vertices=V, faces=F, labels=labels.astype(np.int64), colors=colors)

@@ -73,7 +73,7 @@ class Rig:
     """A subject's subdivided rest body with the coordinates garments are defined in.
 
     sub: subdivision (fine vertices = sub.S @ base); base_rest (Nb, 3) and rest (Nf, 3) rest vertices; joints (24, 3)
-    rest joints J(beta); weights (Nf, 24); arm_u, leg_u (Nf,) chain coordinates (0 at shoulder/hip,
+    rest joints J(beta); arm_u, leg_u (Nf,) chain coordinates (0 at shoulder/hip,
     1 elbow/knee, 2 wrist/ankle, 3 hand/foot; NaN off the limb), arm_m, leg_m (Nf,) metres along
     the chain; side (Nf,) +1 left, -1 right, 0 trunk; head, hands, feet (Nf,) bool; leg_gap (Nf,)
     distance from a leg vertex to the other leg (m, inf elsewhere); graph (Nf, Nf) edge lengths."""
@@ -82,7 +82,6 @@ class Rig:
     base_rest: np.ndarray
     rest: np.ndarray
     joints: np.ndarray
-    weights: np.ndarray
     arm_u: np.ndarray
     leg_u: np.ndarray
     arm_m: np.ndarray
@@ -131,7 +130,7 @@ def build_rig(model: BodyModel, subject: Subject, level: int) -> Rig:
         mine, other = legs & (side == s), legs & (side == -s)
         if mine.any() and other.any():
             leg_gap[mine] = cKDTree(rest[other]).query(rest[mine], workers=-1)[0]
-    return Rig(sub=sub, base_rest=subject.template, rest=rest, joints=joints, weights=W, arm_u=arm_u, leg_u=leg_u, arm_m=arm_m,
+    return Rig(sub=sub, base_rest=subject.template, rest=rest, joints=joints, arm_u=arm_u, leg_u=leg_u, arm_m=arm_m,
                leg_m=leg_m, side=side, head=head, hands=hands, feet=feet, leg_gap=leg_gap,
                graph=edge_graph(rest, sub.faces), base_normals=NormalOperator(model.f, model.n_vertices),
                fine_normals=NormalOperator(sub.faces, nf))
