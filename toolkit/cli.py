@@ -175,6 +175,8 @@ def _add_synth(sub):
     p.add_argument("--skin-like", choices=["auto", "all", "none"], default="auto",
                    help="upper garment coloured like skin (hard case): every third subject (auto), all, none")
     p.add_argument("--noise-mm", type=float, default=1.0, help="scanner noise sigma along the normal (default 1 mm)")
+    p.add_argument("--workers", type=int, help="processes making frames (default: the cores, fewer for small "
+                                               "jobs; the output does not depend on it)")
     p.add_argument("--preview", nargs="?", const="", metavar="PNG",
                    help="also render one frame (scan, GT body, labels) to PNG (default <out>/preview.png)")
     p.add_argument("--preview-only", action="store_true", help="render the preview of an existing dataset only")
@@ -193,7 +195,7 @@ def _run_synth(args) -> int:
         cfg = SynthConfig(out=out, kind=args.kind, subjects=args.subjects, garments=args.garments,
                           actions=args.actions, frames=args.frames, seconds=args.seconds,
                           resolution=args.resolution, seed=args.seed, skin_like=args.skin_like,
-                          noise_mm=args.noise_mm)
+                          noise_mm=args.noise_mm, workers=args.workers)
         for s in generate(cfg):
             print(f"{s['subject']}/{s['sequence']}: {s['frames']} frames, {s['scan_vertices_mean']:.0f} scan "
                   f"vertices on average ({s['scan_vertices_min']}-{s['scan_vertices_max']}), {s['seconds']:.1f} s")
