@@ -149,53 +149,26 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
 
 
 def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
-                   force: bool) -> list[dict]:
-    """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template."""
-    from toolkit.fit.frame import FrameFit
+                   force: bool, first: int) -> list[dict]:
+    """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template;
+    the sequence's first frame also gets the labelled preview PNG."""
     from toolkit.geometry import mesh_edges
-    from toolkit.segment.appearance import load_appearance
-    from toolkit.segment.frame import segment_frame
     from toolkit.segment.prior import semantic_prior
+    from toolkit.segment.sequence import sequence_appearance, segment_and_write
 
     seq, out = ref.open(), Path(out)
-    model, spec = cached_model(model_name), seq.dataset.spec.get("segmentation", {})
-    app_path = out / "labels" / "appearance.npz"
-    appearance = None if all_cloth or not app_path.is_file() else load_appearance(app_path)
+    model, spec = cached_model(model_name), seq.dataset.spec["segmentation"]
+    appearance = None if all_cloth else sequence_appearance(seq, out, out, model, spec, first)
     prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
     results = []
     for frame in frames:
-        path = labels_path(out, frame)
-        reg = stage_path(out, "registration", seq.name, frame, "npz")
-        if (path.is_file() and not force) or not reg.is_file():
+        if (labels_path(out, frame).is_file() and not force) or not is_done(
+                stage_path(out, "registration", seq.name, frame, "npz")):
             continue
-        scan = seq.load_scan(frame)
-        if all_cloth:
-            labels = np.full(scan.n_points, CLOTH, np.int8)
-        else:
-            V = FrameFit.load(reg).vertices
-            labels = segment_frame(scan, V, model.f, appearance, prior, spec, edges=edges).point_labels
-        write_npy(path, labels.astype(np.int8))
-        results.append({"frame": frame, "skin_share": float(np.mean(labels == 0))})
+        summary = segment_and_write(seq, frame, out, out, model, spec, appearance, prior, edges, all_cloth,
+                                    with_preview=frame == first)
+        results.append({"frame": frame, **summary})
     return results
-
-
-def fit_appearance_model(seq, out: Path, model_name: str, frame: int) -> None:
-    """Fit the colour GMM on the first registered frame and save it under labels/ (skipped without colour)."""
-    from toolkit.body.parts import semantic_groups
-    from toolkit.fit.frame import FrameFit
-    from toolkit.segment.appearance import fit_appearance
-
-    path = out / "labels" / "appearance.npz"
-    if path.is_file():
-        return
-    scan = seq.load_scan(frame)
-    if scan.colors is None:
-        log.warning("%s: scans have no colour; every point is labelled cloth", seq.path)
-        return
-    model = cached_model(model_name)
-    V = FrameFit.load(stage_path(out, "registration", seq.name, frame, "npz")).vertices
-    appearance = fit_appearance(scan, V, semantic_groups(model), seq.dataset.spec.get("segmentation", {}))
-    appearance.save(path)
 
 
 def frame_labels(out: Path, frame: int, scan) -> np.ndarray:
@@ -357,8 +330,10 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     st = stages["segmentation"] = StageLog()
     t0 = time.perf_counter()
     if not options.all_cloth:
-        fit_appearance_model(seq, out, model_name, done[0])
-    res = run_tasks(segment_frames, [(ref, c, str(out), model_name, options.all_cloth, options.force)
+        from toolkit.segment.sequence import sequence_appearance
+
+        sequence_appearance(seq, out, out, cached_model(model_name), spec["segmentation"], done[0])
+    res = run_tasks(segment_frames, [(ref, c, str(out), model_name, options.all_cloth, options.force, done[0])
                                      for c in chunks(done, math.ceil(len(done) / workers))],
                     desc="segmentation", **kw)
     st.fitted = sum(len(r) for r in res)

@@ -58,6 +58,43 @@ def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray,
     save_png(path, tile(views))
 
 
+def sequence_appearance(seq, fits_dir: Path, out_dir: Path, model, spec: dict, frame: int) -> Appearance | None:
+    """The colour model of a sequence: `<out_dir>/labels/appearance.npz` if it exists, else fitted on `frame`
+    (the first frame) and saved there; None when the scans have no colour."""
+    from toolkit.body.parts import semantic_groups
+    from toolkit.segment.appearance import load_appearance
+
+    path = Path(out_dir) / "labels" / "appearance.npz"
+    if path.is_file():
+        return load_appearance(path)
+    scan = seq.load_scan(frame)
+    if scan.colors is None:
+        log.warning("%s: scans have no colour; every point is labelled cloth", seq.path)
+        return None
+    V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
+    appearance = fit_appearance(scan, V, semantic_groups(model), spec)
+    appearance.save(path)
+    return appearance
+
+
+def segment_and_write(seq, frame: int, fits_dir: Path, out_dir: Path, model, spec: dict,
+                      appearance: Appearance | None, prior: np.ndarray | None, edges: np.ndarray,
+                      all_cloth: bool = False, with_preview: bool = False) -> dict:
+    """Segment one frame from its registered template and write its labels (scan vertices, template
+    vertices) and, with_preview, the labelled PNG; returns the frame's summary (seconds, label counts)."""
+    t0 = time.perf_counter()
+    labels_dir = Path(out_dir) / "labels"
+    scan = seq.load_scan(frame)
+    V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
+    seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
+    write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
+    write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
+    if with_preview:
+        preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels, scan, seg.point_labels)
+    counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
+    return {"seconds": time.perf_counter() - t0, "points": dict(zip(CLASS_NAMES, map(int, counts)))}
+
+
 def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_cloth: bool = False,
                      use_prior: bool = True, frames: list[int] | None = None) -> dict:
     """Segment the scans of a `toolkit.datasets.Sequence` (all frames, or `frames`) and write `<out_dir>/labels/`.
@@ -68,7 +105,6 @@ def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_
     warning (an error when none has one). The appearance model is fitted on
     the first frame segmented. Returns the summary written to `segment.json`.
     """
-    from toolkit.body.parts import semantic_groups
     from toolkit.geometry import mesh_edges
     from toolkit.segment.prior import semantic_prior
 
@@ -83,25 +119,14 @@ def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_
     labels_dir = Path(out_dir) / "labels"
     edges = mesh_edges(model.f)
     prior = semantic_prior(model, spec) if use_prior else None
-    appearance: Appearance | None = None
+    appearance = None if all_cloth else sequence_appearance(seq, fits_dir, out_dir, model, spec, frames[0])
     summary = {"sequence": f"{seq.subject}/{seq.name}", "all_cloth": all_cloth, "prior": use_prior,
                "settings": spec, "frames": {}}
+    if appearance is not None:
+        summary["appearance"] = appearance.to_dict()
     for k, frame in enumerate(tqdm(frames, desc=f"segment {seq.name}", unit="frame")):
-        t0 = time.perf_counter()
-        scan = seq.load_scan(frame)
-        V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
-        if k == 0 and not all_cloth and scan.colors is not None:
-            appearance = fit_appearance(scan, V, semantic_groups(model), spec)
-            appearance.save(labels_dir / "appearance.npz")
-            summary["appearance"] = appearance.to_dict()
-        seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
-        write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
-        write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
-        if k == 0:
-            preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels, scan, seg.point_labels)
-        counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
-        summary["frames"][f"{frame:06d}"] = {"seconds": time.perf_counter() - t0,
-                                             "points": dict(zip(CLASS_NAMES, map(int, counts)))}
+        summary["frames"][f"{frame:06d}"] = segment_and_write(seq, frame, fits_dir, out_dir, model, spec, appearance,
+                                                              prior, edges, all_cloth, with_preview=k == 0)
     write_json(labels_dir / "segment.json", summary)
     log.info("%s/%s: %d frames labelled (%s) in %s", seq.subject, seq.name, len(frames),
              "all cloth" if all_cloth or appearance is None else "segmented", labels_dir)
