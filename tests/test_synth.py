@@ -14,9 +14,9 @@ from toolkit.scan import read_ply
 from toolkit.synth import SynthConfig, generate
 from toolkit.synth.garments import clothed_surface, make_outfit
 from toolkit.synth.generate import _posed_track, prepare_subject
-from toolkit.synth.mesh import NormalOperator
+from toolkit.synth.mesh import NormalOperator, adjacency, cluster_vertices, independent_set
 from toolkit.synth.motion import J, action_trajectory
-from toolkit.synth.scanner import ScannerSettings, hole_model, ring_cameras, scan
+from toolkit.synth.scanner import ScannerSettings, hole_model, ring_cameras, scan, visible
 
 TEST_MODELS = {"female": "test", "male": "test"}
 FPS = 60.0
@@ -196,3 +196,61 @@ def test_noise_level(noise_mm):
         assert robust_sigma < 2e-4
     else:
         assert 0.7e-3 < robust_sigma < 1.4e-3
+
+
+def test_independent_set_is_maximal():
+    model = load_model("test")
+    A = adjacency(model.f, model.n_vertices)
+    member = independent_set(A)
+    neighbours = A @ member.astype(np.float64)
+    assert 0.15 < member.mean() < 0.4
+    assert np.all(neighbours[member] == 0), "no two members are neighbours"
+    assert np.all(neighbours[~member] > 0), "every other vertex has a member neighbour"
+    assert np.array_equal(member, independent_set(A)) and not np.array_equal(member, independent_set(A, seed=1))
+
+
+def test_visibility_matches_casting_every_vertex_on_the_full_surface():
+    _, _, _, _, surf = _frame("shortlong", "hips", noise_mm=0.0)
+    cams = ring_cameras(8)
+    seen = visible(surf, cams, ~surf.hidden)
+    V, n = surf.vertices, surf.normals
+    d = V[:, None, :] - cams[None]
+    dist = np.linalg.norm(d, axis=2)
+    cos = -np.einsum("nck,nk->nc", d, n) / dist
+    ref = np.zeros(V.shape[0], bool)
+    scene = RayScene(V, surf.faces)
+    for _ in range(3):
+        cam = np.argmax(cos, axis=1)
+        ok = cos[np.arange(V.shape[0]), cam] > 0.12
+        hits = scene.cast(cams[cam], d[np.arange(V.shape[0]), cam] / dist[np.arange(V.shape[0]), cam, None])
+        ref |= ok & (hits.t_hit >= dist[np.arange(V.shape[0]), cam] - 0.003)
+        cos[np.arange(V.shape[0]), cam] = -1
+    ref &= ~surf.hidden
+    assert 0.6 < ref.mean() < 0.95
+    assert np.mean(seen != ref) < 0.02, "coarse occluder and voting agree with per-vertex casting on the surface"
+
+
+def test_clustering_merges_cells_and_keeps_a_clean_mesh():
+    model = load_model("test")
+    from toolkit.synth.mesh import subdivide
+
+    sub = subdivide(model.f, model.n_vertices, 3)
+    V = sub.S @ model.v_template
+    level = np.where(V[:, 1] > np.median(V[:, 1]), 1, 0)
+    level[:50] = -1
+    size = np.array([0.01, 0.03])
+    c = cluster_vertices(V, sub.faces, size, level)
+    cell = np.floor(V / size[np.maximum(level, 0)][:, None]).astype(np.int64)
+    same = c.cluster[:, None] == c.cluster[None, :]
+    key_same = (cell[:, None] == cell[None, :]).all(axis=2) & (level[:, None] == level[None, :]) & (level[:, None] >= 0)
+    assert np.array_equal(same, key_same | np.eye(V.shape[0], dtype=bool)), "merged exactly when cell and grid coincide"
+    f = c.faces
+    assert np.all((f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])), "no degenerate faces"
+    assert np.unique(np.sort(f, axis=1), axis=0).shape[0] == f.shape[0], "no repeated faces"
+    values = np.random.default_rng(0).normal(size=(V.shape[0], 2))
+    mean = c.mean(values)
+    ref = np.stack([np.bincount(c.cluster, weights=values[:, k]) for k in range(2)], 1) / np.bincount(c.cluster)[:, None]
+    assert np.allclose(mean, ref)
+    labels = (V[:, 0] > 0).astype(np.int64)
+    maj = c.majority(labels, 2)
+    assert np.array_equal(maj[c.cluster[:50]], labels[:50]), "a lone vertex keeps its label"

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolkit.synth.fields import WaveField, wave_field
-from toolkit.synth.mesh import NormalOperator, adjacency, distance_from
+from toolkit.synth.mesh import NormalOperator, adjacency, distance_from, independent_set
 from toolkit.synth.motion import J
 from toolkit.synth.subject import Rig, Subject
 
@@ -267,8 +267,8 @@ class Topology:
     """What stays fixed over a sequence for a clothed surface of N vertices: its vertex-normal
     operator, adjacency (N, N) sparse 0/1 edges, a coarse occluder (faces (Mc, 3) over the same
     vertices: the base body's triangles and the tubes) and anchors (N, 3), the occluder vertices
-    each vertex is interpolated from (its own neighbourhood on the occluder), probe (N,) bool a fixed
-    pseudo-random third of the vertices (those whose visibility is cast, the others vote)."""
+    each vertex is interpolated from (its own neighbourhood on the occluder), probe (N,) bool a maximal
+    independent set of the vertices (their visibility is cast, their neighbours mostly vote)."""
 
     normals: NormalOperator
     adjacency: object
@@ -281,11 +281,11 @@ def surface_topology(rig: Rig, faces: np.ndarray, n_vertices: int, has_tubes: bo
     """The fixed operators of a clothed surface: fine body faces followed by tube faces (M, 3) over
     n_vertices (the body's fine vertices first)."""
     tube_v = np.arange(rig.n_fine, n_vertices)
-    return Topology(normals=NormalOperator(faces, n_vertices) if has_tubes else rig.fine_normals,
-                    adjacency=adjacency(faces, n_vertices),
+    adj = adjacency(faces, n_vertices)
+    return Topology(normals=NormalOperator(faces, n_vertices) if has_tubes else rig.fine_normals, adjacency=adj,
                     occluder_faces=np.concatenate([rig.sub.coarse_faces, faces[rig.faces.shape[0]:]]),
                     anchors=np.concatenate([rig.sub.anchors, np.repeat(tube_v[:, None], 3, axis=1)]),
-                    probe=((np.arange(n_vertices, dtype=np.int64) * 2654435761) >> 7) % 3 == 0)
+                    probe=independent_set(adj))
 
 
 FOLD_JOINTS = ("left_elbow", "right_elbow", "left_knee", "right_knee")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import pickle
@@ -37,6 +38,7 @@ VISIBLE_FRACTION = 0.76
 PATCH_CELL_EDGES = 1.8
 FRAME_STREAM = 2
 WORKER_SCAN_VERTICES = 1_000_000
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
 CLUSTER_CELL_EDGES = np.array([0.5, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.5, 3.5])
 CLUSTER_KEPT = np.array([1.0, 0.77, 0.68, 0.59, 0.51, 0.44, 0.38, 0.32, 0.23, 0.12])
 
@@ -208,8 +210,16 @@ _WORKER_JOB: dict = {}
 
 
 def _worker_init() -> None:
-    """Worker processes keep BLAS to one thread (the workers share the cores)."""
+    """Worker processes keep BLAS to one thread (the workers share the cores) and, with glibc, keep
+    freed memory for reuse: every frame allocates the same large temporaries, and handing them back
+    to the system costs a page fault per page on the next frame."""
     threadpool_limits(limits=1, user_api="blas")
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    libc.mallopt(M_MMAP_THRESHOLD, 32 << 20)
+    libc.mallopt(M_TRIM_THRESHOLD, 1 << 30)
 
 
 def _worker_frame(job_path: str, k: int) -> int:

@@ -9,6 +9,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from toolkit.geometry import mesh_edges
+
 
 @dataclass
 class Subdivision:
@@ -41,9 +43,12 @@ def subdivide(F: np.ndarray, n_base: int, n: int) -> Subdivision:
     order = np.argsort(vid, axis=2, kind="stable")
     vid = np.take_along_axis(vid, order, 2).reshape(-1, 3)
     wt = np.take_along_axis(wt, order, 2).reshape(-1, 3)
-    keys = np.concatenate([vid, wt], axis=1)
-    uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+    if (n_base + 1) ** 3 * (n + 1) ** 2 >= 2 ** 63:
+        raise ValueError(f"subdivide: {n_base} base vertices at level {n} are too many for 64-bit keys")
+    key = ((vid[:, 0] * (n_base + 1) + vid[:, 1]) * (n_base + 1) + vid[:, 2]) * (n + 1) ** 2 + wt[:, 0] * (n + 1) + wt[:, 1]
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     inverse = inverse.reshape(m, L)
+    uniq = np.concatenate([vid[first], wt[first]], axis=1)
     rows = np.repeat(np.arange(uniq.shape[0]), 3)
     cols, vals = uniq[:, :3].reshape(-1), uniq[:, 3:].reshape(-1) / n
     nz = vals > 0
@@ -100,8 +105,7 @@ class NormalOperator:
 
 def edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     """Symmetric sparse graph (N, N) of mesh edges weighted by their length."""
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = mesh_edges(F)
     length = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     g = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(V.shape[0], V.shape[0]))
     return (g + g.T).tocsr()
@@ -123,6 +127,27 @@ def adjacency(F: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     A = (A + A.T).tocsr()
     A.data[:] = 1.0
     return A
+
+
+def independent_set(A: sp.csr_matrix, seed: int = 0) -> np.ndarray:
+    """A maximal independent set (N,) bool of the graph A (N, N): no two members are neighbours and
+    every other vertex has a member neighbour (isolated vertices are members). Greedy in a fixed
+    pseudo-random priority order, in rounds where every undecided vertex that outranks its undecided
+    neighbours joins."""
+    A = sp.csr_matrix(A)
+    n = A.shape[0]
+    priority = np.random.default_rng(seed).permutation(n).astype(np.int64)
+    rows = np.flatnonzero(np.diff(A.indptr) > 0)
+    member = np.zeros(n, bool)
+    undecided = np.ones(n, bool)
+    while undecided.any():
+        p = np.where(undecided, priority, -1)
+        best = np.full(n, -1, np.int64)
+        best[rows] = np.maximum.reduceat(p[A.indices], A.indptr[rows])
+        join = undecided & (p > best)
+        member |= join
+        undecided &= ~join & ~(A @ join.astype(np.float32) > 0)
+    return member
 
 
 def smooth_vertex_field(F: np.ndarray, n_vertices: int, values: np.ndarray, iterations: int) -> np.ndarray:

@@ -84,8 +84,9 @@ def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, round
     """Vertices (V,) bool seen by a camera that they face (cos > MIN_COS) with nothing in between.
     Occlusion is tested against the coarse occluder of the surface's topology (the base body's
     triangles through the same vertices, and the tubes), which is much cheaper to build than the
-    full surface. Rays are cast for the topology's probe third of the candidates; the others take
-    the majority of their probed neighbours (or are cast themselves when they have none)."""
+    full surface. Rays are cast for the topology's probes (an independent set, about a quarter of
+    the vertices); the others take the verdict of their probed neighbours when these agree, and are
+    cast themselves where they disagree or are missing (visibility boundaries, hole edges)."""
     V, n, topo = surface.vertices, surface.normals, surface.topology
     A = topo.adjacency
     scene = RayScene(V, topo.occluder_faces)
@@ -97,9 +98,9 @@ def visible(surface: Surface, cameras: np.ndarray, candidates: np.ndarray, round
     tested = A @ probe.astype(np.float32)
     vis = A @ seen.astype(np.float32)
     rest = candidates & ~probe
-    seen |= rest & (tested > 0) & (vis >= 0.5 * tested)
-    lone = np.flatnonzero(rest & (tested == 0))
-    seen[lone] = _cast_visible(V, n, scene, own, cameras, lone, rounds)
+    seen |= rest & (tested > 0) & (vis == tested)
+    unsure = np.flatnonzero(rest & ((tested == 0) | ((vis > 0) & (vis < tested))))
+    seen[unsure] = _cast_visible(V, n, scene, own, cameras, unsure, rounds)
     return seen
 
 

@@ -6,9 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
-
 from toolkit.body.model import BodyModel
+from toolkit.geometry import PointIndex
 from toolkit.synth.fields import wave_field
 from toolkit.synth.mesh import NormalOperator, Subdivision, edge_graph, smooth_vertex_field, subdivide
 from toolkit.synth.motion import J
@@ -129,7 +128,7 @@ def build_rig(model: BodyModel, subject: Subject, level: int) -> Rig:
     for s in (1.0, -1.0):
         mine, other = legs & (side == s), legs & (side == -s)
         if mine.any() and other.any():
-            leg_gap[mine] = cKDTree(rest[other]).query(rest[mine], workers=-1)[0]
+            leg_gap[mine] = PointIndex(rest[other]).nearest(rest[mine])[0]
     return Rig(sub=sub, base_rest=subject.template, rest=rest, joints=joints, arm_u=arm_u, leg_u=leg_u, arm_m=arm_m,
                leg_m=leg_m, side=side, head=head, hands=hands, feet=feet, leg_gap=leg_gap,
                graph=edge_graph(rest, sub.faces), base_normals=NormalOperator(model.f, model.n_vertices),
