@@ -7,12 +7,14 @@ first sequence of ROOT (without --data, a synthetic BUFF-like sequence of
 max(N) frames is generated first under --out) and prints, per N, the wall
 time, the kernel's peak resident set of the largest process of the run
 (ru_maxrss; with --workers > 1 the largest of the main and worker processes)
-and the peak sum over the run's process tree sampled every 0.2 s.
+and the peak sum over the run's process tree sampled every 0.2 s, with the
+stage (from run.json's timings) in which each sampled peak fell.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import subprocess
 import sys
@@ -25,16 +27,17 @@ _MEASURE = ("import resource, subprocess, sys; log = open(sys.argv[1], 'w'); "
 
 
 def peak_memory(argv: list[str], log: Path, period_s: float = 0.2) -> dict:
-    """Run argv in a child process; wall seconds, peak RSS of its largest process and of its whole tree (MB)."""
+    """Run argv in a child process; wall seconds, peak RSS of its largest process and of its whole tree (MB),
+    and the tree's sampled RSS as (seconds from the start, bytes) pairs."""
     import psutil
 
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", _MEASURE, str(log), *argv], stdout=subprocess.PIPE, text=True)
     watch = psutil.Process(proc.pid)
-    tree_peak = 0
+    samples = []
     while proc.poll() is None:
         try:
-            tree_peak = max(tree_peak, sum(_rss(p) for p in watch.children(recursive=True)))
+            samples.append((time.perf_counter() - t0, sum(_rss(p) for p in watch.children(recursive=True))))
         except psutil.NoSuchProcess:
             pass
         time.sleep(period_s)
@@ -42,7 +45,23 @@ def peak_memory(argv: list[str], log: Path, period_s: float = 0.2) -> dict:
     if proc.returncode != 0 or not out:
         raise RuntimeError(f"{shlex.join(argv)} failed (exit {proc.returncode}); see {log}")
     return {"seconds": time.perf_counter() - t0, "max_process_mb": int(out[-1]) / 1024,
-            "tree_mb": tree_peak / 2**20}
+            "tree_mb": max((b for _, b in samples), default=0) / 2**20, "samples": samples}
+
+
+def stage_peaks(samples: list[tuple[float, int]], run_json: Path, seconds: float) -> dict[str, float]:
+    """Peak sampled RSS (MB) per stage, the stages placed back to back before the run's end by their timings."""
+    timings = json.loads(run_json.read_text())["timings"]
+    stages = [k for k in ("registration", "segmentation", "fusion", "refinement") if k in timings]
+    start = seconds - sum(timings[k] for k in stages)
+    peaks, edge = {"setup": 0.0}, start
+    bounds = [("setup", start)]
+    for k in stages:
+        edge += timings[k]
+        bounds.append((k, edge))
+    for t, b in samples:
+        stage = next((k for k, end in bounds if t <= end), stages[-1])
+        peaks[stage] = max(peaks.get(stage, 0.0), b / 2**20)
+    return peaks
 
 
 def _rss(p) -> int:
@@ -88,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((n, r))
         print(f"  {n} frames: {r['seconds']:.0f} s, peak RSS {r['max_process_mb']:.0f} MB (largest process), "
               f"{r['tree_mb']:.0f} MB (process tree, sampled)", flush=True)
+        run_json = next(fit_out.glob("*/*/run.json"), None)
+        if run_json is not None:
+            peaks = stage_peaks(r["samples"], run_json, r["seconds"])
+            print("  sampled peak per stage (MB): " + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()), flush=True)
     print("\nframes  wall_s  peak_rss_process_MB  peak_rss_tree_MB")
     for n, r in rows:
         print(f"{n:6d}  {r['seconds']:6.0f}  {r['max_process_mb']:19.0f}  {r['tree_mb']:16.0f}")
