@@ -15,7 +15,8 @@ from toolkit.geometry import mesh_edges
 @dataclass
 class Subdivision:
     """Linear n-fold edge-split subdivision: fine vertices = S @ base vertices (the surface is
-    unchanged). S (Nf, Nb) sparse, faces (Ff, 3) of the fine mesh, level n; coarse_faces (Fb, 3) the
+    unchanged). S (Nf, Nb) sparse, faces (Ff, 3) of the fine mesh (column-major, so that each
+    corner's column is contiguous), level n; coarse_faces (Fb, 3) the
     base triangles over the fine vertices at their corners; anchors (Nf, 3) per fine vertex the fine
     indices of the base corners it is interpolated from (repeated when fewer than 3)."""
 
@@ -61,7 +62,7 @@ def subdivide(F: np.ndarray, n_base: int, n: int) -> Subdivision:
     a, b = ui[dn], uj[dn]
     tri_dn = np.stack([lattice[a + 1, b], lattice[a + 1, b + 1], lattice[a, b + 1]], axis=1)
     local = np.concatenate([tri_up, tri_dn])
-    faces = inverse[:, local].reshape(-1, 3)
+    faces = np.asfortranarray(inverse[:, local].reshape(-1, 3))
     vid, weight = uniq[:, :3], uniq[:, 3]
     corners = np.full(n_base + 1, -1, np.int64)
     at_corner = np.flatnonzero(weight == n)
@@ -235,6 +236,9 @@ def cluster_vertices(V: np.ndarray, F: np.ndarray, size: np.ndarray, level: np.n
     _, f_order, f_starts = _groups((a * m + b) * m + c)
     first = np.flatnonzero(near)[np.sort(np.minimum.reduceat(f_order, f_starts))] if f_starts.size else f_starts
     kept = np.concatenate([np.flatnonzero(good & ~near), first])
-    return Clustering(cluster=cluster, n=m, faces=np.stack([x[kept] for x in f], axis=1),
+    faces = np.empty((kept.size, 3), np.int64, order="F")
+    for k in range(3):
+        faces[:, k] = f[k][kept]
+    return Clustering(cluster=cluster, n=m, faces=faces,
                       order=np.concatenate([alone, merge[order]]),
                       starts=np.concatenate([np.arange(alone.size), alone.size + starts]))

@@ -187,16 +187,25 @@ class ScanFrame:
     colors: np.ndarray | None
 
 
+def _compact(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (K,) of the vertices used by the faces F (M, 3) over n_vertices, and the faces (M, 3)
+    renumbered to 0..K-1."""
+    used = np.zeros(n_vertices, bool)
+    for k in range(3):
+        used[F[:, k]] = True
+    idx = np.flatnonzero(used)
+    remap = np.cumsum(used) - 1
+    out = np.empty(F.shape, np.int64, order="F")
+    for k in range(3):
+        out[:, k] = remap[F[:, k]]
+    return idx, out
+
+
 def _submesh(F: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Indices (K,) of kept vertices that are used by a fully kept face, and those faces (M', 3)
     renumbered to 0..K-1."""
-    Fi = F[keep[F[:, 0]] & keep[F[:, 1]] & keep[F[:, 2]]]
-    used = np.zeros(keep.shape[0], bool)
-    used[Fi] = True
-    idx = np.flatnonzero(used)
-    remap = np.empty(keep.shape[0], np.int64)
-    remap[idx] = np.arange(idx.size)
-    return idx, remap[Fi]
+    inside = np.flatnonzero(keep[F[:, 0]] & keep[F[:, 1]] & keep[F[:, 2]])
+    return _compact(F[inside], keep.shape[0])
 
 
 def scan(surface: Surface, rig: Rig, hole: HoleModel, settings: ScannerSettings, rng: np.random.Generator,
@@ -216,7 +225,7 @@ def scan(surface: Surface, rig: Rig, hole: HoleModel, settings: ScannerSettings,
         clusters = cluster_vertices(V, F, size, level)
         mean = clusters.mean(np.concatenate([V, n] + ([colors] if colors is not None else []), axis=1))
         labels = clusters.majority(labels, 4)
-        idx, F = _submesh(clusters.faces, np.ones(clusters.n, bool))
+        idx, F = _compact(clusters.faces, clusters.n)
         mean, labels = mean[idx], labels[idx]
         V, n = mean[:, :3], mean[:, 3:6].astype(np.float32)
         n /= np.maximum(np.sqrt(np.einsum("nk,nk->n", n, n)), np.float32(1e-12))[:, None]
