@@ -248,9 +248,9 @@ def make_outfit(code: str, rig: Rig, subject: Subject, rng: np.random.Generator,
 
 @dataclass
 class Surface:
-    """The clothed person at one instant: vertices (V, 3), faces (M, 3), unit normals (V, 3), labels
-    (V,), albedo HSV (V, 3), hidden (V,) bool (covered by a tube, never scanned), body (V,) bool
-    (vertex of the subdivided body, the rest belong to tubes), and its fixed topology."""
+    """The clothed person at one instant: vertices (V, 3) (column-major; the subdivided body's, then the
+    tubes'), faces (M, 3), unit normals (V, 3), labels (V,), albedo HSV (V, 3), hidden (V,) bool
+    (covered by a tube, never scanned), and its fixed topology."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -258,18 +258,21 @@ class Surface:
     labels: np.ndarray
     albedo: np.ndarray
     hidden: np.ndarray
-    body: np.ndarray
     topology: "Topology"
 
 
 @dataclass
 class Topology:
-    """What stays fixed over a sequence for a clothed surface of N vertices: its vertex-normal
+    """What stays fixed over a sequence for a clothed surface of N vertices (the body's fine vertices,
+    then the tubes'): faces (M, 3) (column-major), labels (N,), albedo HSV (N, 3), its vertex-normal
     operator, adjacency (N, N) sparse 0/1 edges, a coarse occluder (faces (Mc, 3) over the same
-    vertices: the base body's triangles and the tubes) and anchors (N, 3), the occluder vertices
-    each vertex is interpolated from (its own neighbourhood on the occluder), probe (N,) bool a maximal
+    vertices: the base body's triangles and the tubes), anchors (N, 3) the occluder vertices each
+    vertex is interpolated from (its own neighbourhood on the occluder) and probe (N,) bool a maximal
     independent set of the vertices (their visibility is cast, their neighbours mostly vote)."""
 
+    faces: np.ndarray
+    labels: np.ndarray
+    albedo: np.ndarray
     normals: NormalOperator
     adjacency: object
     occluder_faces: np.ndarray
@@ -277,15 +280,22 @@ class Topology:
     probe: np.ndarray
 
 
-def surface_topology(rig: Rig, faces: np.ndarray, n_vertices: int, has_tubes: bool) -> Topology:
-    """The fixed operators of a clothed surface: fine body faces followed by tube faces (M, 3) over
-    n_vertices (the body's fine vertices first)."""
+def surface_topology(rig: Rig, outfit: Outfit, tube_sizes: list[int]) -> Topology:
+    """The fixed parts of an outfit's clothed surface whose tubes have tube_sizes vertices each."""
+    n_vertices = rig.n_fine + sum(tube_sizes)
+    starts = np.cumsum([rig.n_fine] + tube_sizes[:-1])
+    tube_faces = [tb.faces() + start for tb, start in zip(outfit.tubes, starts)]
+    faces = np.asfortranarray(np.concatenate([rig.faces] + tube_faces)) if tube_faces else rig.faces
     tube_v = np.arange(rig.n_fine, n_vertices)
     adj = adjacency(faces, n_vertices)
-    return Topology(normals=NormalOperator(faces, n_vertices) if has_tubes else rig.fine_normals, adjacency=adj,
-                    occluder_faces=np.concatenate([rig.sub.coarse_faces, faces[rig.faces.shape[0]:]]),
-                    anchors=np.concatenate([rig.sub.anchors, np.repeat(tube_v[:, None], 3, axis=1)]),
-                    probe=independent_set(adj))
+    return Topology(
+        faces=faces,
+        labels=np.concatenate([outfit.label] + [np.full(k, tb.label) for tb, k in zip(outfit.tubes, tube_sizes)]),
+        albedo=np.concatenate([outfit.albedo] + [np.tile(tb.hsv, (k, 1)) for tb, k in zip(outfit.tubes, tube_sizes)]),
+        normals=NormalOperator(faces, n_vertices) if tube_faces else rig.fine_normals, adjacency=adj,
+        occluder_faces=np.concatenate([rig.sub.coarse_faces] + tube_faces),
+        anchors=np.concatenate([rig.sub.anchors, np.repeat(tube_v[:, None], 3, axis=1)]),
+        probe=independent_set(adj))
 
 
 FOLD_JOINTS = ("left_elbow", "right_elbow", "left_knee", "right_knee")
@@ -368,7 +378,8 @@ def clothed_surface(rig: Rig, outfit: Outfit, posed_base: np.ndarray, lagged_bas
     pose (24, 3) and the posed (and lagged) pelvis joint (3,)."""
     nb = rig.base_normals(posed_base)
     wrinkle = np.tanh(outfit.wrinkles(rig.base_rest, t))
-    fine = np.ascontiguousarray((rig.sub.S @ np.column_stack([posed_base, nb, lagged_base - posed_base, wrinkle])).T)
+    base = np.vstack([posed_base.T, nb.T, (lagged_base - posed_base).T, wrinkle[None]])
+    fine = np.stack([rig.sub.S @ row for row in base])
     body, n, lag = fine[0:3], fine[3:6], fine[6:9]
     n /= np.maximum(np.sqrt((n * n).sum(axis=0)), 1e-12)
     h = outfit.thickness + (0.2 * outfit.looseness * outfit.thickness) * fine[9] \
@@ -377,32 +388,19 @@ def clothed_surface(rig: Rig, outfit: Outfit, posed_base: np.ndarray, lagged_bas
     lag -= (lag * n).sum(axis=0) * n
     size = np.sqrt((lag * lag).sum(axis=0)) * outfit.looseness
     lag *= outfit.looseness * np.minimum(size, 0.5 * h) / np.maximum(size, 1e-12)
-    verts = np.ascontiguousarray((body + n * h + lag).T)
-    faces = rig.faces
-    labels = outfit.label.copy()
-    albedo = outfit.albedo
+    verts = (body + n * h + lag).T
     hidden = np.zeros(rig.n_fine, bool)
-    parts_v, parts_f, parts_l, parts_a = [verts], [faces], [labels], [albedo]
-    offset = rig.n_fine
+    parts = [verts]
     for tb in outfit.tubes:
         y = verts[:, 1]
         band = ~_known(rig.arm_u) & (y <= pelvis[1] + tb.top) & (y >= pelvis[1] + tb.bottom - 0.01)
-        tv = _tube_surface(tb, outfit, verts[band], lagged_pelvis, pelvis[1], t, spin_rate)
+        parts.append(_tube_surface(tb, outfit, verts[band], lagged_pelvis, pelvis[1], t, spin_rate))
         hidden |= band & (y < pelvis[1] + tb.top - TUBE_OVERLAP_M) & (y > pelvis[1] + tb.bottom)
-        parts_v.append(tv)
-        parts_f.append(tb.faces() + offset)
-        parts_l.append(np.full(tv.shape[0], tb.label))
-        parts_a.append(np.tile(tb.hsv, (tv.shape[0], 1)))
-        offset += tv.shape[0]
-    V = np.concatenate(parts_v)
-    F = np.concatenate(parts_f)
+    V = np.concatenate(parts) if len(parts) > 1 else verts
     if V.shape[0] not in outfit.topology:
-        outfit.topology[V.shape[0]] = surface_topology(rig, F, V.shape[0], bool(outfit.tubes))
+        outfit.topology[V.shape[0]] = surface_topology(rig, outfit, [p.shape[0] for p in parts[1:]])
     topo = outfit.topology[V.shape[0]]
-    normals = topo.normals(V)
-    is_body = np.zeros(V.shape[0], bool)
-    is_body[:rig.n_fine] = True
     hidden_all = np.zeros(V.shape[0], bool)
     hidden_all[:rig.n_fine] = hidden
-    return Surface(vertices=V, faces=F, normals=normals, labels=np.concatenate(parts_l),
-                   albedo=np.concatenate(parts_a), hidden=hidden_all, body=is_body, topology=topo)
+    return Surface(vertices=V, faces=topo.faces, normals=topo.normals(V), labels=topo.labels, albedo=topo.albedo,
+                   hidden=hidden_all, topology=topo)
