@@ -11,7 +11,9 @@ garments:
   wide: skirt or dress, wide trousers
   layered: two layers, a loose coat
 actions: [walk, spin, knee]
-weights: {skin: 0, outside: 100, fit: 1, cpl: 1, prior: 0.1}
+# joints: the given landmarks (init_joints.npz) initialise every frame's pose and a landmark term holds
+# it (weighted like E_outside; without it the cloth terms alone let the legs wander into a skirt).
+weights: {skin: 0, outside: 100, fit: 1, cpl: 1, prior: 0.1, joints: 100}
 initialisation: {landmarks: true}
 eval:
   metric: landmark_to_body

@@ -47,6 +47,7 @@ keys:
       fit: {type: number, min: 0, required: true}
       cpl: {type: number, min: 0, required: true}
       prior: {type: number, min: 0, required: true}
+      joints: {type: number, min: 0, doc: weight of the given-landmark term (init_joints.npz joints against the body's regressed joints) in every fit of a frame; 0 or absent = landmarks initialise the pose only}
   refine:
     type: dict
     required: true

@@ -1,7 +1,8 @@
 """Baselines written beside the method's bodies, so every table can show them.
 
 - `naive`: the model fitted to the whole scan as if naked: the parametric body
-  M(beta_k, theta_k) of the all-skin registration (too fat by the clothing).
+  M(beta_k, theta_k) of the all-skin registration (too fat by the clothing); for
+  untextured data, registered as cloth, an all-skin fit from the registration.
 - `visible_skin` (supplementary 3.3): the model fitted to the skin-labelled
   points only, no clothing terms; it goes wrong where skin is occluded.
 
@@ -36,7 +37,7 @@ def _write_parametric(npz: Path, fit, model, units: str) -> None:
 def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, which: str,
                     force: bool) -> list[dict]:
     """Task: one baseline's bodies for consecutive frames of a fitted sequence."""
-    from toolkit.fit.frame import FrameFit, fit_frame
+    from toolkit.fit.frame import FrameFit, default_weights, fit_frame
 
     seq, out = ref.open(), Path(out)
     model, spec = cached_model(model_name), seq.dataset.spec
@@ -47,8 +48,14 @@ def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: s
         if (is_done(npz) and not force) or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
-        if which == "naive":
+        if which == "naive" and spec["colour"]:
             _write_parametric(npz, reg, model, seq.units)
+        elif which == "naive":
+            # untextured scans are registered as cloth, so the as-if-naked fit (BUFF's l_skin) is made here
+            scan = seq.load_scan(frame, clean=True)
+            weights = {**spec["weights"], "skin": default_weights()["skin"]}
+            fit = fit_frame(scan, model, labels=None, weights=weights, init=reg, settings=spec["solver"])
+            _write_parametric(npz, fit, model, seq.units)
         else:
             scan = seq.load_scan(frame, clean=True)
             labels = frame_labels(out, frame, scan)

@@ -114,12 +114,19 @@ def _summary(fit, frame: int, seconds: float) -> dict:
 
 def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: str, force: bool,
                    strict: bool) -> list[dict]:
-    """Stage 1 task: fit consecutive frames with every point skin (T_cloth^k, theta_k), warm-started."""
+    """Stage 1 task: fit consecutive frames (T_cloth^k, theta_k), warm-started from the previous frame.
+
+    Textured scans are registered with every point skin. Untextured ones (spec `colour: false`, INRIA)
+    have every point cloth (l_skin = 0), so the body is kept inside wide clothing instead of being
+    dragged into it; with `initialisation: landmarks` every frame starts from its own given joints
+    (init_joints.npz), which a landmark term of weight `weights.joints` then holds; T_cloth^k only
+    has to carry the right pose for unposing the fusion scan, not to hug the cloth."""
     from toolkit.fit.frame import FrameFit, fit_frame
 
     seq, out = ref.open(), Path(out)
     model, spec = cached_model(model_name), seq.dataset.spec
     joints = seq.init_joints()
+    every_frame = joints is not None and bool(spec.get("initialisation", {}).get("landmarks", False))
     results, prev = [], None
     for frame in frames:
         npz = stage_path(out, "registration", seq.name, frame, "npz")
@@ -137,11 +144,12 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
             continue
         t0 = time.perf_counter()
         init_joints = None
-        if joints is not None and prev is None:
+        if joints is not None and (prev is None or every_frame):
             row = joints[seq.frame_index(frame)]
-            init_joints = row if np.isfinite(row).any() else None
-        fit = fit_frame(scan, model, labels=None, weights=spec["weights"], init=prev, joints=init_joints,
-                        settings=spec["solver"])
+            init_joints = row if np.isfinite(row).all(axis=1).sum() >= 3 else None
+        labels = None if spec["colour"] else np.full(scan.n_points, CLOTH)
+        fit = fit_frame(scan, model, labels=labels, weights=spec["weights"],
+                        init=None if init_joints is not None else prev, joints=init_joints, settings=spec["solver"])
         fit.save(npz, units=seq.units)
         results.append(_summary(fit, frame, time.perf_counter() - t0))
         prev = fit
