@@ -12,7 +12,8 @@ def test_shipped_specs_load():
     for kind in available_specs():
         spec = load_spec(kind)
         assert spec["kind"] == kind
-        assert {"skin", "outside", "fit", "cpl", "prior"} <= set(spec["weights"]) <= {"skin", "outside", "fit", "cpl", "prior", "joints"}
+        terms = {"skin", "outside", "fit", "cpl", "prior"}
+        assert terms <= set(spec["weights"]) <= terms | {"joints"}
         assert spec["units"] in ("mm", "m") and spec["fps"] > 0
 
 
