@@ -30,7 +30,8 @@ refine: {skin_factor: 10}
 solver:
   length_unit_m: 0.05
   sigma_m: [0.1, 0.05, 0.03]
-  tau_m: 0.1
+  tau_m: 0.05
+  fit_sigma_m: 0.005
   skin_reverse: 1.0
   max_vertex_dist_m: 0.1
   normal_min_dot: 0.3
@@ -46,6 +47,7 @@ solver:
   pose_depth_stages: [3, 5, 8]
   iterations_globals: 8
   iterations_free: 3
+  free_form_pose: true
   damping: 0.001
   max_rotation_step: 3.0
   tolerance: 0.001

@@ -61,6 +61,7 @@ keys:
       length_unit_m: {type: number, min: 0, required: true, doc: length unit of the data and coupling residuals (balances them against the priors)}
       sigma_m: {type: list, items: {type: number}, required: true, doc: Geman-McClure scale of E_skin, annealed over the first globals iterations}
       tau_m: {type: number, min: 0, required: true, doc: E_fit weight exp(-geodesic distance to skin / tau)}
+      fit_sigma_m: {type: number, min: 0, nullable: true, doc: Geman-McClure scale of E_fit (cloth farther from the body pulls little); null = squared distance}
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
       normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
       max_vertex_dist_m: {type: number, min: 0, required: true, doc: body vertices farther than this from the scan get no cloth term}
@@ -76,6 +77,7 @@ keys:
       pose_depth_stages: {type: list, items: {type: int}, required: true, doc: globals sub-stages freeing joints up to this tree depth (SMPL - 3 ankles and spine3, 5 shoulders and head, 8 all)}
       iterations_globals: {type: int, min: 0, required: true, doc: pose, translation and shape iterations per depth stage}
       iterations_free: {type: int, min: 0, required: true, doc: joint iterations of globals and the free-form template}
+      free_form_pose: {type: bool, doc: the free-form stage also moves pose and translation (default true); false keeps the globals stage's pose and moves T_Est and beta only (much cheaper)}
       damping: {type: number, min: 0, required: true, doc: initial Levenberg-Marquardt damping on diag of the globals block}
       max_rotation_step: {type: number, min: 0, required: true, doc: largest joint rotation change (rad) of one step; longer steps are scaled down}
       tolerance: {type: number, min: 0, required: true, doc: stop a stage when the energy falls by less than this fraction}

@@ -111,11 +111,15 @@ def synthetic_frame(model: BodyModel, rng: np.random.Generator, n_points: int = 
     return SyntheticFrame(scan=scan, labels=labels, body=body, pose=pose, trans=trans, beta=beta)
 
 
-def surface_error(points: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(P,) distances from points (P, 3) to the mesh (V, F)."""
+def surface_error(points: np.ndarray, V: np.ndarray, F: np.ndarray, signed: bool = False) -> np.ndarray:
+    """(P,) distances from points (P, 3) to the mesh (V, F); signed: negative where a point is outside
+    the mesh (on its normals' side), i.e. positive where the mesh is too fat at a ground-truth point."""
     from toolkit.geometry import MeshQuery
 
-    return MeshQuery(V, F).closest(points).dist
+    cl = MeshQuery(V, F).closest(points)
+    if not signed:
+        return cl.dist
+    return np.where(np.einsum("ij,ij->i", points - cl.points, cl.normal) > 0, -cl.dist, cl.dist)
 
 
 def run_case(model: BodyModel, case: str, frame: SyntheticFrame, **kw) -> dict:
@@ -130,8 +134,9 @@ def run_case(model: BodyModel, case: str, frame: SyntheticFrame, **kw) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_frame(frame.scan, model, labels=labels, **kw)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    err = surface_error(frame.body, fit.vertices, model.f, signed=True)
     out = {"time_s": dt, "cpu_s": dc, "iterations": fit.iterations,
-           "body_mm": 1e3 * float(surface_error(frame.body, fit.vertices, model.f).mean()),
+           "body_mm": 1e3 * float(np.abs(err).mean()), "signed_mm": 1e3 * float(err.mean()),
            "scan_mm": 1e3 * float(surface_error(frame.scan.points, fit.vertices, model.f).mean()),
            "timings": fit.timings}
     return out
@@ -177,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
             if profiler is not None:
                 profiler.stop()
             results[c].append(r)
-            print(f"frame {i} {c:9s} body {r['body_mm']:6.2f} mm  scan->fit {r['scan_mm']:6.2f} mm  "
+            print(f"frame {i} {c:9s} body {r['body_mm']:6.2f} mm (signed {r['signed_mm']:+6.2f})  scan->fit {r['scan_mm']:6.2f} mm  "
                   f"{r['time_s']:5.2f} s ({r['cpu_s']:5.2f} s CPU)  {r['iterations']:3d} evaluations  "
                   + " ".join(f"{k} {v:.2f}" for k, v in r["timings"].items()), flush=True)
     print(f"model {args.model} ({model.n_vertices} vertices), {args.points} scan points, {args.frames} frames, "

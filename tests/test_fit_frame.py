@@ -6,7 +6,7 @@ import pytest
 from eval.bench_fit import surface_error, synthetic_frame
 from toolkit.body.model import MODELS_DIR, load_model
 from toolkit.errors import UnderclothError
-from toolkit.fit.frame import FrameFit, default_settings, fit_frame
+from toolkit.fit.frame import FrameFit, default_settings, default_weights, fit_frame
 
 pytestmark = pytest.mark.skipif(not (MODELS_DIR / "test.npz").exists(), reason="shipped test model not built")
 
@@ -75,3 +75,31 @@ def test_bad_labels_raise(model):
         fit_frame(frame.scan, model, labels=np.zeros(10, dtype=int))
     with pytest.raises(UnderclothError, match="not a frame fit|cannot read"):
         FrameFit.load(__file__)
+
+
+def test_fixed_pose_refinement_keeps_the_pose(model):
+    frame = synthetic_frame(model, np.random.default_rng(8), 5000, clothed=True, yaw=0.2, pose_scale=0.1)
+    first = fit_frame(frame.scan, model)
+    again = fit_frame(frame.scan, model, labels=frame.labels, init=first, template=first.T_Est, beta=first.beta,
+                      fix_beta=True, fix_pose=True)
+    assert np.array_equal(again.pose, first.pose) and np.array_equal(again.trans, first.trans)
+    assert np.array_equal(again.beta, first.beta) and not np.allclose(again.T_Est, first.T_Est)
+    # the clothed registration is too fat; the labelled refinement moves it towards the body
+    e_first = surface_error(frame.body, first.vertices, model.f).mean()
+    assert surface_error(frame.body, again.vertices, model.f).mean() < e_first
+    with pytest.raises(ValueError, match="init"):
+        fit_frame(frame.scan, model, fix_pose=True)
+
+
+def test_given_joints_term(model):
+    from toolkit.body.lbs import pose_body
+
+    frame = synthetic_frame(model, np.random.default_rng(9), 4000, yaw=0.4, pose_scale=0.1)
+    joints = pose_body(model, frame.pose, frame.trans, frame.beta).joints
+    joints[5] = np.nan
+    fit = fit_frame(frame.scan, model, joints=joints, weights={**default_weights(), "joints": 10.0})
+    assert fit.energies["joints"] > 0
+    got = pose_body(model, fit.pose, fit.trans, fit.beta).joints
+    assert np.nanmean(np.linalg.norm(got - joints, axis=1)) < 0.01
+    plain = fit_frame(frame.scan, model, joints=joints)
+    assert plain.energies["joints"] == 0

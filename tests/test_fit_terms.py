@@ -39,7 +39,8 @@ def _fd_check(model, state, residual_fn, h=1e-6):
                         - residual_fn(state.with_step(np.zeros(P), -dD.reshape(n, 3))).r) / (2 * h)
         assert np.abs(JD - fd).max() <= 1e-5 * max(np.abs(fd).max(), 1e-12)
         # the per-coordinate bound: C0 (x) I_3 - JD^T JD is positive semi-definite
-        C = np.kron(lin.C0.toarray(), np.eye(3)) - JD.T @ JD
+        C0 = np.diag(lin.C0) if isinstance(lin.C0, np.ndarray) else lin.C0.toarray()
+        C = np.kron(C0, np.eye(3)) - JD.T @ JD
         assert np.linalg.eigvalsh(C).min() > -1e-9 * max(np.abs(C).max(), 1e-3)
     return lin
 
@@ -130,3 +131,66 @@ def test_skin_term_energy_and_reverse(setup):
     assert np.isclose(lin.energy, 100.0 / 10 * (4 * dist ** 2 / (4 + dist ** 2)).sum())
     # IRLS residuals never exceed the plane distance, and match it where the closest point is inside a face
     assert np.all(np.abs(lin.r) <= np.sqrt(100.0 / 10) * dist + 1e-12)
+
+
+def test_robust_fit_term_gradient_and_energy(setup):
+    """With a Geman-McClure E_fit the IRLS residuals give the robust energy's exact gradient (2 Jg^T r)."""
+    model, state, rng = setup
+    n = model.n_vertices
+    body = state.linearise(model)
+    targets = body.vertices + rng.normal(size=(n, 3)) * 0.01
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    cloth, fit_w = np.ones(n, bool), rng.random(n)
+
+    def fit_of(st):
+        return T.cloth_terms(st.linearise(model), targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, 0.004)[1]
+
+    fit = fit_of(state)
+    quad = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01)[1]
+    side = np.einsum("ic,ic->i", normals, body.vertices - targets)
+    inside = side <= 0
+    assert len(fit.r) == inside.sum() > 0
+    rho = T.geman_mcclure(side[inside] / 0.01, 0.4)[0]
+    assert np.isclose(fit.energy, (3.0 / n * fit_w[inside] * rho).sum())
+    assert fit.energy < quad.energy
+    x0, h = state.globals_vector(), 1e-6
+    grad = np.zeros(x0.size)
+    for p in range(x0.size):
+        e = np.zeros(x0.size)
+        e[p] = h
+        grad[p] = (fit_of(state.with_step(e, None)).energy - fit_of(state.with_step(-e, None)).energy) / (2 * h)
+    assert np.allclose(2 * fit.Jg.T @ fit.r, grad, rtol=1e-4, atol=1e-8 * np.abs(grad).max())
+
+
+def test_globals_only_terms_leave_out_the_template_block(setup):
+    model, state, rng = setup
+    body = state.linearise(model, with_template=False)
+    idx = rng.choice(model.n_vertices, 12, replace=False)
+    q, nn = rng.normal(size=(12, 3)), rng.normal(size=(12, 3))
+    sw = rng.random(12)
+    lin = T.vertex_plane_residuals(body, "x", idx, q, nn, sw)
+    ref = T.vertex_plane_residuals(state.linearise(model), "x", idx, q, nn, np.ones(12))
+    assert lin.JD is None and lin.C0 is None and ref.JD is not None
+    assert np.allclose(lin.Jg, sw[:, None] * ref.Jg)
+
+
+def test_template_only_step_lowers_the_linearised_energy(setup):
+    from toolkit.fit.solver import solve_step
+
+    model, state, rng = setup
+    n = model.n_vertices
+    body = state.linearise(model, with_globals=False)
+    edges = mesh_edges(model.f)
+    K = T.coupling_operator(n, edges, np.full(len(edges), 0.1), np.full(n, 0.01))
+    idx = rng.choice(n, 20, replace=False)
+    q, nn = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))
+    nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+    terms = [T.vertex_plane_residuals(body, "x", idx, q, nn, np.ones(20)), T.coupling_term(state.D, K)]
+    assert terms[0].Jg is None
+    P = state.globals_vector().size
+    dx, dD, pred = solve_step(terms, P, n, np.zeros(P, bool), True)
+    assert np.all(dx == 0) and pred > 0
+    before = sum(t.r @ t.r for t in terms)
+    after = sum(np.sum((t.r + t.JD @ dD.reshape(-1)) ** 2) for t in terms)
+    assert after < before - 0.5 * pred

@@ -101,3 +101,14 @@ def test_shipped_model_matches_fd():
     trans, beta = rng.normal(size=3) * 0.1, rng.normal(size=model.n_betas)
     jac = body_jacobian(model, pose, trans, beta)
     assert rel_err(jac.d_globals, fd_globals(model, pose, trans, beta, None, True)) < 1e-5
+
+
+def test_template_block_alone_matches_the_full_jacobian():
+    rng = np.random.default_rng(4)
+    model = random_model()
+    pose, trans, beta = rng.normal(size=(24, 3)) * 0.5, rng.normal(size=3), rng.normal(size=4)
+    tpl = model.rest_shape(beta) + rng.normal(size=(model.n_vertices, 3)) * 0.02
+    full = body_jacobian(model, pose, trans, beta, tpl)
+    part = body_jacobian(model, pose, trans, beta, tpl, with_globals=False, with_template=False)
+    assert part.d_globals is None and not part.with_template and full.with_template
+    assert np.allclose(part.vertices, full.vertices) and np.allclose(part.d_template, full.d_template)

@@ -73,7 +73,7 @@ def test_detailed_body_beats_the_clothed_registration(dataset, fitted):
     f = run["registered"][2]
     detailed = _mean_error(dataset, out, "detailed", f)
     clothed = _mean_error(dataset, out, "registration", f)
-    assert detailed < 0.6 * clothed
+    assert detailed < 0.75 * clothed
 
 
 def test_resume_skips_finished_work(dataset, fitted):

@@ -258,7 +258,7 @@ def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str
                         faces=reg.faces)
         t0 = time.perf_counter()
         fit = fit_frame(scan, model, labels=labels, weights=weights, init=init, template=template, beta=beta,
-                        fix_beta=True, settings=spec["solver"])
+                        fix_beta=True, fix_pose=True, settings=spec["solver"])
         fit.save(npz, units=seq.units)
         results.append(_summary(fit, frame, time.perf_counter() - t0))
     return results

@@ -32,13 +32,15 @@ from toolkit.body.model import BodyModel
 @dataclass
 class BodyJacobian:
     """Posed body and its derivatives: `posed` (lbs.Posed), `d_globals` (N, 3, P) with columns
-    [pose 3 J | trans 3 | beta B], `d_template` (N, 3, 3) block diagonal; `n_pose`, `n_betas` sizes."""
+    [pose 3 J | trans 3 | beta B] (None when not computed), `d_template` (N, 3, 3) block diagonal; `n_pose`, `n_betas` sizes;
+    `with_template` False tells the fit terms to leave out their template columns."""
 
     posed: Posed
-    d_globals: np.ndarray
+    d_globals: np.ndarray | None
     d_template: np.ndarray
     n_pose: int
     n_betas: int
+    with_template: bool = True
 
     @property
     def vertices(self) -> np.ndarray:
@@ -98,14 +100,17 @@ def _model_constants(model: BodyModel) -> dict:
 
 def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.ndarray | None = None,
                   beta: np.ndarray | None = None, template: np.ndarray | None = None,
-                  beta_moves_template: bool | None = None) -> BodyJacobian:
+                  beta_moves_template: bool | None = None, with_globals: bool = True,
+                  with_template: bool = True) -> BodyJacobian:
     """Posed vertices of pose_body(model, pose, trans, beta, template) and their analytic Jacobians.
 
     pose (J, 3) or (3 J,), trans (3,), beta (B,) (None = zeros; skinning joints
     are J(beta)), template (N, 3) free-form rest vertices (None = T(beta)).
     beta_moves_template (default: template is None) adds the rest shape's
     dependence on beta, d_template . shapedirs, to the beta columns: use it when
-    the template is parametrised as T(beta) + displacement.
+    the template is parametrised as T(beta) + displacement. with_globals False
+    skips the global columns (d_globals None) for steps that move the template only;
+    with_template is passed on to the result (see BodyJacobian).
     """
     nj, nb, n = model.n_joints, model.n_betas, model.n_vertices
     beta = np.zeros(nb) if beta is None else np.asarray(beta, dtype=np.float64).reshape(-1)
@@ -114,6 +119,9 @@ def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.nd
     if beta_moves_template is None:
         beta_moves_template = template is None
     posed = pose_body(model, pose, trans, beta, template)
+    if not with_globals:
+        return BodyJacobian(posed=posed, d_globals=None, d_template=np.ascontiguousarray(posed.vertex_transforms[:, :, :3]),
+                            n_pose=3 * nj, n_betas=nb, with_template=with_template)
     pose = np.zeros((nj, 3)) if pose is None else np.asarray(pose, dtype=np.float64).reshape(nj, 3)
     c = _model_constants(model)
     W, D = c["jac_W"], c["jac_D"]
@@ -147,7 +155,8 @@ def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.nd
     d_globals[:, :, 3 * nj + 3:] = d_beta
 
     d_globals[:, :, 3 * nj:3 * nj + 3] = c["jac_wsum"][:, None, None] * np.eye(3)
-    return BodyJacobian(posed=posed, d_globals=d_globals, d_template=TR, n_pose=3 * nj, n_betas=nb)
+    return BodyJacobian(posed=posed, d_globals=d_globals, d_template=TR, n_pose=3 * nj, n_betas=nb,
+                        with_template=with_template)
 
 
 _AXIS_SKEW = skew(np.eye(3))  # (3e, 3, 3): [e_e]_x

@@ -32,7 +32,7 @@ from toolkit.scan import Scan
 
 log = logging.getLogger(__name__)
 
-TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior")
+TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior", "joints")
 
 
 @dataclass
@@ -158,6 +158,32 @@ class _Problem:
     free: np.ndarray
     fix_beta: bool
     proxy: _Proxy
+    joints: np.ndarray | None = None
+
+
+def _problem(scan: Scan, model: BodyModel, is_skin: np.ndarray, w: dict, s: dict, fix_pose: bool, fix_beta: bool,
+             seed: int, index, joints: np.ndarray | None = None) -> _Problem:
+    """The fixed data of a fit: scan points with skin flags is_skin (P,) bool (a random subset of at most
+    max_skin_points skin points for E_skin), weights w, settings s, pose and translation held (fix_pose)
+    or beta held (fix_beta), the scan's PointIndex, given joints (J, 3) (NaN = unknown) for a landmark
+    term in every globals evaluation when w["joints"] > 0."""
+    unit = float(s["length_unit_m"])
+    skin_idx = np.flatnonzero(is_skin)
+    np.random.default_rng(seed).shuffle(skin_idx)
+    skin_idx = skin_idx[: int(s["max_skin_points"])]
+    pose_free = np.ones(model.n_joints, dtype=bool)
+    pose_free[0] = False
+    if fix_pose:
+        pose_free[:] = False
+    any_skin, any_cloth = bool(is_skin.any()), bool((~is_skin).any())
+    return _Problem(model=model, s=s, w=w, unit=unit, skin_points=scan.points[skin_idx],
+                    skin_normals=scan.normals[skin_idx], scan_points=scan.points, scan_normals=scan.normals,
+                    scan_is_skin=is_skin, any_skin=any_skin, any_cloth=any_cloth, index=index,
+                    geodesic=_geodesic(model) if any_skin and any_cloth else None,
+                    K=_coupling(model, s, w["cpl"], unit), pose_sigma=_pose_sigma(model, s), pose_free=pose_free,
+                    free=_free_mask(model, fix_pose, fix_beta), fix_beta=fix_beta,
+                    proxy=_proxy(model, int(s["proxy_vertices"])),
+                    joints=joints if joints is not None and w.get("joints", 0) > 0 else None)
 
 
 def _part_factors(model: BodyModel, factors: dict) -> np.ndarray:
@@ -254,14 +280,14 @@ def _data_terms(prob: _Problem, body, sigma: float, reverse: bool, vertex_ids: n
             full[vertex_ids[skin_v]] = True
             fit_w = _cloth_weights(prob, full)[vertex_ids]
         out.extend(T.cloth_terms(body, targets, normals, near & ~prob.scan_is_skin[idx], fit_w,
-                                 w["outside"], w["fit"], unit))
+                                 w["outside"], w["fit"], unit, s.get("fit_sigma_m")))
     return out
 
 
-def _evaluate(prob: _Problem, state: T.BodyState, sigma: float):
-    """All terms of the full model linearised at `state` (globals and T_Est): (terms, true energy)."""
+def _evaluate(prob: _Problem, state: T.BodyState, sigma: float, with_globals: bool = True):
+    """All terms of the full model linearised at `state` (globals and T_Est, or T_Est only): (terms, true energy)."""
     model, w = prob.model, prob.w
-    body = state.linearise(model)
+    body = state.linearise(model, with_globals)
     out = []
     if prob.any_skin and w["skin"] > 0:
         out.append(T.skin_term(body, model.f, prob.skin_points, w["skin"], sigma, prob.unit, prob.skin_normals,
@@ -269,7 +295,17 @@ def _evaluate(prob: _Problem, state: T.BodyState, sigma: float):
     out.extend(_data_terms(prob, body, sigma, False, None))
     out.append(T.coupling_term(state.D, prob.K))
     out.extend(T.prior_terms(state, prob.pose_sigma, w["prior"], prob.pose_free, prob.fix_beta))
+    if with_globals:
+        out.extend(_joint_terms(prob, body, model.J_regressor))
     return out, sum(t.energy for t in out)
+
+
+def _joint_terms(prob: _Problem, body, J_regressor) -> list:
+    """The landmark term of the given joints (none without joints or with w["joints"] = 0)."""
+    if prob.joints is None:
+        return []
+    valid = np.all(np.isfinite(prob.joints), axis=1)
+    return [T.joint_residuals(body, J_regressor, np.nan_to_num(prob.joints), valid, prob.unit, prob.w["joints"])]
 
 
 def _evaluate_proxy(prob: _Problem, state: T.BodyState, sigma: float, n_skin: int):
@@ -277,7 +313,7 @@ def _evaluate_proxy(prob: _Problem, state: T.BodyState, sigma: float, n_skin: in
     first n_skin skin points and the body-to-skin reverse term: (terms, energy)."""
     px, w = prob.proxy, prob.w
     sub_state = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids])
-    body = sub_state.linearise(px.model)
+    body = sub_state.linearise(px.model, with_template=False)
     out = []
     if prob.any_skin and w["skin"] > 0:
         n = np.einsum("nab,nb->na", body.d_template, px.normals)
@@ -288,6 +324,7 @@ def _evaluate_proxy(prob: _Problem, state: T.BodyState, sigma: float, n_skin: in
         n = None
     out.extend(_data_terms(prob, body, sigma, True, px.ids, n))
     out.extend(T.prior_terms(state, prob.pose_sigma, w["prior"], prob.pose_free, prob.fix_beta))
+    out.extend(_joint_terms(prob, body, px.model.J_regressor))
     return out, sum(t.energy for t in out)
 
 
@@ -418,11 +455,11 @@ def _joint_depth(parents: np.ndarray) -> np.ndarray:
     return depth
 
 
-def _free_mask(model: BodyModel, zero_pose: bool, fix_beta: bool) -> np.ndarray:
+def _free_mask(model: BodyModel, fix_pose: bool, fix_beta: bool) -> np.ndarray:
     """(P,) bool of the optimised globals [pose | trans | beta]."""
     npose = 3 * model.n_joints
     free = np.ones(npose + 3 + model.n_betas, dtype=bool)
-    if zero_pose:
+    if fix_pose:
         free[:npose + 3] = False
     if fix_beta:
         free[npose + 3:] = False
@@ -432,27 +469,30 @@ def _free_mask(model: BodyModel, zero_pose: bool, fix_beta: bool) -> np.ndarray:
 def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, weights: dict | None = None,
               init: FrameFit | None = None, template: np.ndarray | None = None, beta: np.ndarray | None = None,
               fix_beta: bool = False, zero_pose: bool = False, joints: np.ndarray | None = None,
-              settings: dict | None = None, seed: int = 0) -> FrameFit:
+              settings: dict | None = None, seed: int = 0, fix_pose: bool = False) -> FrameFit:
     """Fit the body model to one scan (metres).
 
     labels (P,) int per scan point (0 skin, else a garment; None = all skin);
-    weights {skin, outside, fit, cpl, prior} (None = BUFF spec); init a previous
+    weights {skin, outside, fit, cpl, prior[, joints]} (None = BUFF spec); init a previous
     FrameFit (warm start of pose, trans, beta and T_Est); template (N, 3) initial
     T_Est (e.g. T_Fu); beta (B,) initial shape, kept with fix_beta; zero_pose
     solves T_Est and beta on a canonical (unposed) scan with no pose and no
     translation; joints (J, 3) given landmarks for the pose initialisation (NaN
-    = unknown); settings the spec's `solver:` mapping (None = BUFF spec).
+    = unknown), also a term of every globals evaluation when weights["joints"] > 0;
+    settings the spec's `solver:` mapping (None = BUFF spec); fix_pose keeps the
+    pose and translation of `init` (detail refinement on the registration's pose).
     """
     from threadpoolctl import threadpool_limits
 
     s = default_settings() if settings is None else settings
     with threadpool_limits(limits=int(s["blas_threads"]), user_api="blas"):
-        return _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed)
+        return _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed,
+                          fix_pose)
 
 
-def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed):
+def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed, fix_pose):
     """fit_frame's body, run with the BLAS thread limit in place."""
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
 
     w = dict(default_weights() if weights is None else weights)
     if scan.n_points == 0:
@@ -463,25 +503,19 @@ def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zer
                               "give one label per scan point")
     from toolkit.geometry import PointIndex
 
-    rng = np.random.default_rng(seed)
-    unit = float(s["length_unit_m"])
     is_skin = labels == 0
-    skin_idx = np.flatnonzero(is_skin)
-    rng.shuffle(skin_idx)
-    skin_idx = skin_idx[: int(s["max_skin_points"])]
-    pose_free = np.ones(model.n_joints, dtype=bool)
-    pose_free[0] = False
-    if zero_pose:
-        pose_free[:] = False
-    prob = _Problem(model=model, s=s, w=w, unit=unit, skin_points=scan.points[skin_idx],
-                    skin_normals=scan.normals[skin_idx],
-                    scan_points=scan.points, scan_normals=scan.normals, scan_is_skin=is_skin,
-                    any_skin=bool(is_skin.any()), any_cloth=bool((~is_skin).any()),
-                    index=PointIndex(scan.points),
-                    geodesic=_geodesic(model) if is_skin.any() and (~is_skin).any() else None,
-                    K=_coupling(model, s, w["cpl"], unit), pose_sigma=_pose_sigma(model, s), pose_free=pose_free,
-                    free=_free_mask(model, zero_pose, fix_beta), fix_beta=fix_beta,
-                    proxy=_proxy(model, int(s["proxy_vertices"])))
+    if fix_pose and init is None:
+        raise ValueError("fit_frame: fix_pose keeps the pose of init; give init")
+    hold_pose = zero_pose or fix_pose
+    given = None if joints is None else np.asarray(joints, dtype=np.float64).reshape(model.n_joints, 3)
+    prob = _problem(scan, model, is_skin, w, s, hold_pose, fix_beta, seed, PointIndex(scan.points), given)
+    cold = init is None and joints is None and not zero_pose
+    coarse = prob
+    if cold and prob.any_cloth:
+        # automatic alignment to the whole scan first (every point skin), then the labelled objective
+        coarse = _problem(scan, model, np.ones(scan.n_points, dtype=bool),
+                          dict(w, skin=w["skin"] if w["skin"] > 0 else w["outside"]), s, hold_pose, fix_beta, seed,
+                          prob.index, given)
     timings = {"setup": time.perf_counter() - t_start}
     sig = [float(x) for x in s["sigma_m"]]
     iters = 0
@@ -504,9 +538,9 @@ def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zer
             best = None
             trunk_free = prob.free.copy()
             trunk_free[:3 * model.n_joints] &= np.repeat(_joint_depth(model.parents) <= s["pose_depth_stages"][0], 3)
-            flip_eval = partial(_evaluate_proxy, prob, n_skin=int(s["flip_skin_points"]))
+            flip_eval = partial(_evaluate_proxy, coarse, n_skin=int(s["flip_skin_points"]))
             for cand in _auto_candidates(model, scan.points, b0):
-                c_state, c_energy, _, n_it = _iterate(prob, flip_eval, cand, s["iterations_flip"], sig[:1], False,
+                c_state, c_energy, _, n_it = _iterate(coarse, flip_eval, cand, s["iterations_flip"], sig[:1], False,
                                                       trunk_free, prob.proxy.model.n_vertices)
                 iters += n_it
                 if best is None or c_energy < best[1]:
@@ -518,22 +552,30 @@ def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zer
 
     t0 = time.perf_counter()
     depth = _joint_depth(model.parents)
-    globals_eval = partial(_evaluate_proxy, prob, n_skin=int(s["globals_skin_points"]))
-    stages = s["pose_depth_stages"] if init is None else [int(depth.max())]
-    for k, max_depth in enumerate(stages):
+    n_skin = int(s["globals_skin_points"])
+    stages = [(coarse, d) for d in s["pose_depth_stages"]] if init is None else []
+    if not stages or coarse is not prob:
+        stages.append((prob, int(depth.max())))
+    if not prob.free.any():
+        stages = []
+    for k, (p, max_depth) in enumerate(stages):
         free = prob.free.copy()
         free[:3 * model.n_joints] &= np.repeat(depth <= max_depth, 3)
-        state, _, _, n_it = _iterate(prob, globals_eval, state, s["iterations_globals"],
+        state, _, _, n_it = _iterate(p, partial(_evaluate_proxy, p, n_skin=n_skin), state, s["iterations_globals"],
                                      sig if (k == 0 and init is None) else sig[-1:], False, free,
                                      prob.proxy.model.n_vertices)
         iters += n_it
     timings["globals"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    state, energy, terms, n_it = _iterate(prob, partial(_evaluate, prob), state, s["iterations_free"], sig[-1:],
-                                          True, prob.free, model.n_vertices)
+    free = prob.free.copy()
+    if not s.get("free_form_pose", True):
+        free[:3 * model.n_joints + 3] = False
+    state, energy, terms, n_it = _iterate(prob, partial(_evaluate, prob, with_globals=bool(free.any())), state,
+                                          s["iterations_free"], sig[-1:], True, free, model.n_vertices)
     iters += n_it
     timings["free_form"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
+    timings["cpu"] = time.process_time() - c_start
     from toolkit.body.lbs import pose_body
 
     T_est = state.template(model)

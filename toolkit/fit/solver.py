@@ -60,6 +60,7 @@ def gradient_and_hessian(terms: list[TermLin], n_globals: int, n_vertices: int, 
     gD = np.zeros(3 * n_vertices) if with_D else None
     BT = np.zeros((3 * n_vertices, n_globals)) if with_D else None
     C0 = sp.csr_matrix((n_vertices, n_vertices)) if with_D else None
+    diag = np.zeros(n_vertices) if with_D else None
     for t in terms:
         if len(t.r) == 0:
             continue
@@ -71,7 +72,12 @@ def gradient_and_hessian(terms: list[TermLin], n_globals: int, n_vertices: int, 
             gD += JDT @ t.r
             if t.Jg is not None:
                 BT += JDT @ t.Jg
-            C0 = C0 + t.C0
+            if isinstance(t.C0, np.ndarray):
+                diag += t.C0
+            else:
+                C0 = C0 + t.C0
+    if with_D:
+        C0 = (C0 + sp.diags(diag)).tocsr()
     return gx, A, gD, BT, C0
 
 
@@ -92,6 +98,9 @@ def solve_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np.n
     cdiag = np.asarray(C0.diagonal())
     C = C0 + sp.diags(damping_D * max(cdiag.max(), 1e-30) + 1e-30 * np.ones(n))
     fac = ScalarFactor(C)
+    if len(f) == 0:
+        dD = -fac.solve(gD.reshape(n, 3)).reshape(-1)
+        return dx, dD.reshape(n, 3), -float(gD @ dD)
     BTf = BT if len(f) == n_globals else BT[:, f]
     # right-hand sides per coordinate: columns [B^T_a (P_f) | g_D,a] for a = x, y, z
     rhs = np.concatenate([BTf.reshape(n, 3, -1), gD.reshape(n, 3, 1)], axis=2).reshape(n, -1)

@@ -9,7 +9,7 @@ Every term returns a `TermLin`: residuals r with everything folded in (the
 term's weight lambda, the normalisation 1 / count, the length unit, robust IRLS
 weights), so that its linearised energy is sum(r ** 2); `Jg` (M, P) dense =
 dr/dx, `JD` (M, 3 N) sparse = dr/dD (column 3 n + a), and `C0` (N, N) sparse
-with JD^T JD <= C0 (x) I_3: the per-coordinate bound the solver factorises
+or a diagonal (N,) with JD^T JD <= C0 (x) I_3: the per-coordinate bound the solver factorises
 once for x, y and z. `energy` is the term's true (robust) value at the state.
 Lengths are metres; residuals are divided by `unit` (metres per unit length).
 """
@@ -27,7 +27,8 @@ from toolkit.body.model import BodyModel
 
 @dataclass
 class TermLin:
-    """One linearised term: r (M,), Jg (M, P) or None, JD csr (M, 3 N) or None, C0 csr (N, N) or None,
+    """One linearised term: r (M,), Jg (M, P) or None, JD csr (M, 3 N) or None, C0 csr (N, N) or its
+    diagonal (N,) or None,
     energy (float, weighted true value), name."""
 
     name: str
@@ -72,9 +73,11 @@ class BodyState:
         """T_Est = T(beta) + D (N, 3)."""
         return model.rest_shape(self.beta) + self.D
 
-    def linearise(self, model: BodyModel) -> BodyJacobian:
-        """Posed vertices of T_Est and their Jacobians (beta columns include the rest shape's shift)."""
-        return body_jacobian(model, self.pose, self.trans, self.beta, self.template(model), beta_moves_template=True)
+    def linearise(self, model: BodyModel, with_globals: bool = True, with_template: bool = True) -> BodyJacobian:
+        """Posed vertices of T_Est and their Jacobians (beta columns include the rest shape's shift);
+        with_globals / with_template False leave out the global / template block of the terms."""
+        return body_jacobian(model, self.pose, self.trans, self.beta, self.template(model), beta_moves_template=True,
+                             with_globals=with_globals, with_template=with_template)
 
 
 def geman_mcclure(e: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -85,24 +88,32 @@ def geman_mcclure(e: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _vertex_rows_to_jacobians(body: BodyJacobian, coef: np.ndarray, vert: np.ndarray, normal: np.ndarray):
-    """Jacobians of residuals r_m = sum_k coef[m, k] normal[m] . v[vert[m, k]] (M, K): Jg (M, P), JD csr (M, 3 N)."""
+    """Jacobians of residuals r_m = sum_k coef[m, k] normal[m] . v[vert[m, k]] (M, K): Jg (M, P) (None without
+    body.d_globals), JD csr (M, 3 N) and its per-coordinate diagonal bound C0 (N,) (both None without
+    body.with_template)."""
     m, k = vert.shape
     n = body.d_template.shape[0]
-    rows = np.repeat(np.arange(m), 3 * k)
+    cn = coef[:, :, None] * normal[:, None, :]  # (M, K, 3)
+    Jg = None
+    if body.d_globals is not None:
+        if k == 1:
+            Jg = np.einsum("ma,map->mp", cn[:, 0], body.d_globals[vert[:, 0]])
+        else:
+            cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
+            M = sp.csr_matrix((cn.reshape(-1), cols, np.arange(0, 3 * k * m + 1, 3 * k)), shape=(m, 3 * n))
+            Jg = M @ body.d_globals.reshape(3 * n, -1)
+    if not body.with_template:
+        return Jg, None, None
     cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
-    vals = (coef[:, :, None] * normal[:, None, :]).reshape(-1)
-    M = sp.csr_matrix((vals, (rows, cols)), shape=(m, 3 * n))
-    Jg = M @ body.d_globals.reshape(3 * n, -1)
-    jd = np.einsum("mka,mkab->mkb", coef[:, :, None] * normal[:, None, :], body.d_template[vert]).reshape(-1)
-    JD = sp.csr_matrix((jd, (rows, cols)), shape=(m, 3 * n))
-    return Jg, JD
+    jd = np.einsum("mka,mkab->mkb", cn, body.d_template[vert]).reshape(-1)
+    JD = sp.csr_matrix((jd, cols, np.arange(0, 3 * k * m + 1, 3 * k)), shape=(m, 3 * n))
+    return Jg, JD, _diag_bound(coef, vert, n)
 
 
-def _diag_bound(coef: np.ndarray, vert: np.ndarray, n: int) -> sp.csr_matrix:
-    """C0 = diag(sum_m |coef_mi| sum_k |coef_mk|): bounds JD^T JD since every blended rotation has norm <= 1."""
+def _diag_bound(coef: np.ndarray, vert: np.ndarray, n: int) -> np.ndarray:
+    """C0 = diag(sum_m |coef_mi| sum_k |coef_mk|) (N,): bounds JD^T JD since every blended rotation has norm <= 1."""
     a = np.abs(coef)
-    d = np.bincount(vert.ravel(), weights=(a * a.sum(1, keepdims=True)).ravel(), minlength=n)
-    return sp.diags(d, format="csr")
+    return np.bincount(vert.ravel(), weights=(a * a.sum(1, keepdims=True)).ravel(), minlength=n)
 
 
 def skin_residuals(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, face: np.ndarray,
@@ -114,8 +125,8 @@ def skin_residuals(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, fa
     c = np.einsum("sk,skc->sc", bary, v[vert])
     r = sqrt_w * np.einsum("sc,sc->s", normal, points - c)
     coef = -sqrt_w[:, None] * bary
-    Jg, JD = _vertex_rows_to_jacobians(body, coef, vert, normal)
-    return TermLin("skin", r, Jg, JD, _diag_bound(coef, vert, len(v)), energy)
+    Jg, JD, C0 = _vertex_rows_to_jacobians(body, coef, vert, normal)
+    return TermLin("skin", r, Jg, JD, C0, energy)
 
 
 def _normal_gate(rho: np.ndarray, w_irls: np.ndarray, n_a: np.ndarray | None, n_b: np.ndarray, min_dot: float,
@@ -190,15 +201,17 @@ def vertex_plane_residuals(body: BodyJacobian, name: str, idx: np.ndarray, targe
     r = sqrt_w * np.einsum("ic,ic->i", normals, v - targets)
     coef = sqrt_w[:, None]
     vert = idx[:, None]
-    Jg, JD = _vertex_rows_to_jacobians(body, coef, vert, normals)
-    return TermLin(name, r, Jg, JD, _diag_bound(coef, vert, body.vertices.shape[0]), energy)
+    Jg, JD, C0 = _vertex_rows_to_jacobians(body, coef, vert, normals)
+    return TermLin(name, r, Jg, JD, C0, energy)
 
 
 def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cloth: np.ndarray,
-                fit_w: np.ndarray, w_outside: float, w_fit: float, unit: float) -> tuple[TermLin, TermLin]:
+                fit_w: np.ndarray, w_outside: float, w_fit: float, unit: float,
+                fit_sigma: float | None = None) -> tuple[TermLin, TermLin]:
     """E_outside and E_fit over body vertices whose closest scan point (targets (N, 3), normals (N, 3))
     is cloth (N,) bool: outside (normal side) vertices get w_outside / N d^2, inside ones
-    w_fit / N fit_w (N,) d^2, d the distance to the scan's tangent plane."""
+    w_fit / N fit_w (N,) rho(d), d the distance to the scan's tangent plane, rho(d) = d^2 or, with
+    fit_sigma (metres), Geman-McClure (IRLS), so that cloth far from the body pulls little."""
     from toolkit.geometry import outside_mask
 
     n = len(targets)
@@ -209,8 +222,12 @@ def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cl
     for name, sel, w in (("outside", cloth & out, np.full(n, w_outside)), ("fit", cloth & ~out, w_fit * fit_w)):
         idx = np.flatnonzero(sel)
         ww = w[idx] / n
-        energy = float((ww * d[idx] ** 2).sum())
-        terms.append(vertex_plane_residuals(body, name, idx, targets[idx], normals[idx], np.sqrt(ww) / unit, energy))
+        rho, irls = d[idx] ** 2, np.ones(len(idx))
+        if name == "fit" and fit_sigma is not None:
+            rho, irls = geman_mcclure(d[idx], fit_sigma / unit)
+        lin = vertex_plane_residuals(body, name, idx, targets[idx], normals[idx], np.sqrt(ww * irls) / unit,
+                                     float((ww * rho).sum()))
+        terms.append(lin)
     return terms[0], terms[1]
 
 
@@ -254,12 +271,13 @@ def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_fr
             TermLin("shape_prior", rb, Jb, None, None, float(rb @ rb)))
 
 
-def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: np.ndarray, unit: float) -> TermLin:
+def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: np.ndarray, unit: float,
+                    weight: float = 1.0) -> TermLin:
     """Given 3-D joints (J, 3) (valid (J,) bool) against the joints regressed from the posed vertices,
-    mean over the valid joints: for pose initialisation from landmarks (globals only)."""
+    lambda = weight over the number of valid joints: landmarks for the pose (globals only)."""
     n = body.vertices.shape[0]
     Jr = J_regressor[valid]
-    s = np.sqrt(1.0 / max(valid.sum(), 1)) / unit
+    s = np.sqrt(weight / max(valid.sum(), 1)) / unit
     r = s * (np.asarray(Jr @ body.vertices) - joints[valid]).reshape(-1)
     Jg = s * np.asarray(Jr @ body.d_globals.reshape(n, -1)).reshape(-1, body.d_globals.shape[2])
     return TermLin("joints", r, Jg, None, None, float(r @ r))
