@@ -25,7 +25,7 @@ def random_model(n=60, n_betas=4, posedirs=True, seed=0) -> BodyModel:
 def fd_globals(model, pose, trans, beta, template, moves, h=1e-6):
     """Central differences of the posed vertices over [pose | trans | beta] -> (N, 3, P)."""
     x0 = np.concatenate([pose.ravel(), trans, beta])
-    npose, nb = pose.size, beta.size
+    npose = pose.size
     S = model.shapedirs
 
     def f(x):

@@ -109,7 +109,8 @@ def _add_fit(sub):
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--scheduler", default="local",
                    help="'local' (this machine) or the address of a Dask cluster, tcp://host:port")
-    p.add_argument("--chunk", type=int, help="frames per registration task (default: frames / workers)")
+    p.add_argument("--chunk", type=int,
+                   help="consecutive frames per registration task (default 10; each warm-starts from the previous)")
     p.add_argument("--force", action="store_true", help="redo finished frames and stages")
     p.add_argument("--strict", action="store_true", help="stop at an unreadable frame instead of skipping it")
     p.add_argument("--baselines", nargs="*", choices=("naive", "visible_skin"), metavar="NAME",

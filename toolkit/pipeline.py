@@ -20,13 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UnderclothError
-from toolkit.executor import check_cluster, chunks, is_distributed, run_concurrently, run_tasks, slots
+from toolkit.executor import check_cluster, chunks, run_concurrently, run_tasks, slots
 from toolkit.io_atomic import write_json, write_npy
 
 log = logging.getLogger(__name__)
 
 CLOTH = 1
 SEQUENCES_AT_ONCE = 4
+REGISTRATION_CHUNK = 10  # frames per registration task: the same split (so the same results) for any --workers
 
 
 @dataclass
@@ -318,7 +319,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     frames = select_frames(seq.frames, options.frames)
     spec = seq.dataset.spec
     workers = slots(options.workers, options.scheduler)
-    size = options.chunk or (10 if is_distributed(options.scheduler) else math.ceil(len(frames) / workers))
+    size = options.chunk or REGISTRATION_CHUNK
     stages: dict[str, StageLog] = {}
     kw = dict(workers=workers, scheduler=options.scheduler)
     t_all = time.perf_counter()
