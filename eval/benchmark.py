@@ -92,7 +92,10 @@ def ordering_check(results_json: Path) -> list[str]:
         return []
     ok = all(avg[order[i]] < avg[m] for i in range(len(order)) for m in order[i + 1:] if not
              {order[i], m} == {"visible_skin", "naive"})
-    text = " < ".join(f"{m} {avg[m]:.2f}" for m in order)
+    head = [m for m in order if m in ("detailed", "all_cloth/detailed")]
+    tail = [m for m in order if m not in head]
+    text = " < ".join([f"{m} {avg[m]:.2f}" for m in head] + ([", ".join(f"{m} {avg[m]:.2f}" for m in tail)]
+                                                             if tail else []))
     return [f"Expected ordering of the BUFF averages (mm): {text}: {'holds' if ok else 'does NOT hold'}.", ""]
 
 

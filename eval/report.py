@@ -182,7 +182,7 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
             tmp.write_text(md[name])
         with atomic_path(report_dir / f"buff_table_{name}.csv") as tmp:
             tmp.write_text(table_csv(t))
-    lines = ["## BUFF: body surface error (mm)", "",
+    lines = ["## Body surface error (mm)", "",
              "Mean distance from each ground-truth vertex to the estimated surface in the same pose; "
              "a sequence's number is the mean over its frames (supplementary Table 1 layout).", "",
              md["forward"], ""]
