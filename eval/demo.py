@@ -14,6 +14,16 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 
+def first_table(markdown: str) -> str:
+    """The first Markdown table of a report (the body surface error table), as text."""
+    lines = markdown.splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith("|")), None)
+    if start is None:
+        return markdown
+    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    return "\n".join(["body surface error, ground truth to estimate (mm):"] + lines[start:end])
+
+
 def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", resolution: int = 100_000,
              workers: int = 2, seed: int = 0) -> Path:
     """Generate (or reuse) `<out>/data`, fit into `<out>/results`, report into `<out>/report`."""
@@ -32,8 +42,7 @@ def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", reso
     runs = fit_path(data, results, FitOptions(frames=frames, workers=workers))
     run_baselines(results, ("naive",), workers=workers)
     report_dir = run_eval([str(results)], str(data), str(report), None, heatmaps=True)
-    text = (report_dir / "report.md").read_text()
-    print(text.split("\n## ", 2)[1] if "\n## " in text else text)
+    print(first_table((report_dir / "report.md").read_text()))
     for run in runs:
         t = run["timings"]
         print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames, total {t['total']:.0f} s "
