@@ -48,5 +48,6 @@ def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", reso
         print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames, total {t['total']:.0f} s "
               f"(registration {t['registration']:.0f} s, segmentation {t['segmentation']:.0f} s, "
               f"fusion {t['fusion']:.0f} s, refinement {t['refinement']:.0f} s)")
-    print(f"results: {results}\nreport:  {report_dir / 'report.md'}")
+    print(f"results: {results}\nreport:  {report_dir / 'report.md'}\n"
+          f"pictures: {report_dir / 'heatmaps'}, {report_dir / 'plots'}, {results}/*/*/labels/*.png")
     return report_dir
