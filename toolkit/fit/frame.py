@@ -27,7 +27,7 @@ import numpy as np
 from toolkit.body.model import BodyModel
 from toolkit.errors import UnderclothError
 from toolkit.fit import terms as T
-from toolkit.fit.solver import solve_step
+from toolkit.fit.solver import prepare_step, solve_step
 from toolkit.scan import Scan
 
 log = logging.getLogger(__name__)
@@ -354,8 +354,9 @@ def _iterate(prob: _Problem, evaluate, state: T.BodyState, n_iter: int, sigmas: 
     for it in range(n_iter):
         energy_next = (sum(t.energy_at(sigma_of(it + 1) / unit) for t in terms)
                        if sigma_of(it + 1) != sigma_of(it) else energy)
+        step = prepare_step(terms, len(free), n_vertices, free, with_D)
         for _ in range(6):
-            dx, dD, pred = solve_step(terms, len(free), n_vertices, free, with_D, damping=mu)
+            dx, dD, pred = step(mu)
             rot = np.linalg.norm(dx[:state.pose.size].reshape(-1, 3), axis=1).max()
             if rot > prob.s["max_rotation_step"]:  # trust region on joint rotations
                 f = prob.s["max_rotation_step"] / rot

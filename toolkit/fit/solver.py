@@ -85,36 +85,54 @@ def solve_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np.n
                damping: float = 1e-3, damping_D: float = 1e-9) -> tuple[np.ndarray, np.ndarray | None, float]:
     """One damped Gauss-Newton step: dx (P,) (zero outside `free` (P,) bool), dD (N, 3) or None, and the
     predicted decrease of the linearised energy sum(r ** 2) (exact for the undamped model). damping is Levenberg-Marquardt's mu on diag(A)."""
+    return prepare_step(terms, n_globals, n_vertices, free, with_D, damping_D)(damping)
+
+
+def prepare_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np.ndarray, with_D: bool,
+                 damping_D: float = 1e-9):
+    """The damping-independent part of solve_step (normal equations, factorisation of C, the Schur
+    complement): returns step(damping) -> (dx, dD, pred), so Levenberg-Marquardt retries with a larger
+    mu on the same linearisation cost only a (P_f, P_f) dense solve."""
     gx, A, gD, BT, C0 = gradient_and_hessian(terms, n_globals, n_vertices, with_D)
     f = np.flatnonzero(free)
     Af = A[np.ix_(f, f)]
-    Af = Af + damping * np.diag(np.diag(Af)) + 1e-12 * np.eye(len(f))
+    dAf = np.diag(np.diag(Af))
     gf = gx[f]
-    dx = np.zeros(n_globals)
     if not with_D:
-        dx[f] = -la.solve(Af, gf, assume_a="pos")
-        return dx, None, -float(gx @ dx)
+        def step(damping: float):
+            dx = np.zeros(n_globals)
+            dx[f] = -la.solve(Af + damping * dAf + 1e-12 * np.eye(len(f)), gf, assume_a="pos")
+            return dx, None, -float(gx @ dx)
+        return step
     n = n_vertices
     cdiag = np.asarray(C0.diagonal())
     C = C0 + sp.diags(damping_D * max(cdiag.max(), 1e-30) + 1e-30 * np.ones(n))
     fac = ScalarFactor(C)
     if len(f) == 0:
-        dD = -fac.solve(gD.reshape(n, 3)).reshape(-1)
-        return dx, dD.reshape(n, 3), -float(gD @ dD)
+        dD0 = -fac.solve(gD.reshape(n, 3)).reshape(-1)
+
+        def step(damping: float):
+            return np.zeros(n_globals), dD0.reshape(n, 3).copy(), -float(gD @ dD0)
+        return step
     BTf = BT if len(f) == n_globals else BT[:, f]
     # right-hand sides per coordinate: columns [B^T_a (P_f) | g_D,a] for a = x, y, z
     rhs = np.concatenate([BTf.reshape(n, 3, -1), gD.reshape(n, 3, 1)], axis=2).reshape(n, -1)
     sol = fac.solve(rhs).reshape(n, 3, len(f) + 1)
     Y = sol[:, :, :-1].reshape(3 * n, len(f))
     z = sol[:, :, -1].reshape(3 * n)
-    S = Af - BTf.T @ Y
-    S = 0.5 * (S + S.T)
+    S0 = Af + 1e-12 * np.eye(len(f)) - BTf.T @ Y
+    S0 = 0.5 * (S0 + S0.T)
     b = -gf + BTf.T @ z
-    try:
-        dxf = la.solve(S, b, assume_a="pos")
-    except la.LinAlgError:
-        dxf = la.lstsq(S, b)[0]
-    dx[f] = dxf
-    dD = -z - Y @ dxf
-    pred = -float(gx @ dx + gD @ dD)
-    return dx, dD.reshape(n, 3), pred
+
+    def step(damping: float):
+        S = S0 + damping * dAf
+        try:
+            dxf = la.solve(S, b, assume_a="pos")
+        except la.LinAlgError:
+            dxf = la.lstsq(S, b)[0]
+        dx = np.zeros(n_globals)
+        dx[f] = dxf
+        dD = -z - Y @ dxf
+        pred = -float(gx @ dx + gD @ dD)
+        return dx, dD.reshape(n, 3), pred
+    return step

@@ -96,12 +96,11 @@ def _vertex_rows_to_jacobians(body: BodyJacobian, coef: np.ndarray, vert: np.nda
     cn = coef[:, :, None] * normal[:, None, :]  # (M, K, 3)
     Jg = None
     if body.d_globals is not None:
-        if k == 1:
-            Jg = np.einsum("ma,map->mp", cn[:, 0], body.d_globals[vert[:, 0]])
-        else:
-            cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
-            M = sp.csr_matrix((cn.reshape(-1), cols, np.arange(0, 3 * k * m + 1, 3 * k)), shape=(m, 3 * n))
-            Jg = M @ body.d_globals.reshape(3 * n, -1)
+        # a sparse (M, 3 N) row operator times the dense vertex Jacobians: ~2.5x faster than gathering
+        # d_globals[vert] (M, K, 3, P) and contracting it with einsum
+        cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
+        M = sp.csr_matrix((cn.reshape(-1), cols, np.arange(0, 3 * k * m + 1, 3 * k)), shape=(m, 3 * n))
+        Jg = M @ body.d_globals.reshape(3 * n, -1)
     if not body.with_template:
         return Jg, None, None
     cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
