@@ -21,14 +21,14 @@ setup: system-deps $(VENV)/.installed
 
 system-deps:
 	@missing=""; \
-	{ ldconfig -p 2>/dev/null || /sbin/ldconfig -p; } | grep -q 'libusb-1.0.so.0' || missing="libusb-1.0-0"; \
+	{ ldconfig -p 2>/dev/null || /sbin/ldconfig -p; } | grep -q 'libusb-1.0.so.0' || missing=" libusb-1.0-0"; \
 	$(PYTHON) -c 'import ensurepip, venv' 2>/dev/null || missing="$$missing python3-venv"; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ]; then \
 	    echo "installing system packages:$$missing"; \
-	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $$missing; \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q$$missing; \
 	  else \
-	    echo "undercloth needs the Debian packages:$$missing. Run: sudo apt-get install -y $$missing" >&2; exit 1; \
+	    echo "undercloth needs the Debian packages:$$missing. Run: sudo apt-get install -y$$missing" >&2; exit 1; \
 	  fi; \
 	fi
 
