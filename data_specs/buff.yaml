@@ -48,6 +48,9 @@ solver:
   iterations_globals: 8
   iterations_free: 3
   free_form_pose: true
+  # false: warm-started registration 0.89 s instead of 1.12 s CPU a frame, but the quick benchmark's
+  # detailed error 2.14 instead of 1.81 mm (the pose from the proxy stage alone is less exact)
+  warm_free_form_pose: true
   damping: 0.001
   max_rotation_step: 3.0
   tolerance: 0.001

@@ -78,6 +78,7 @@ keys:
       iterations_globals: {type: int, min: 0, required: true, doc: pose, translation and shape iterations per depth stage}
       iterations_free: {type: int, min: 0, required: true, doc: joint iterations of globals and the free-form template}
       free_form_pose: {type: bool, doc: the free-form stage also moves pose and translation (default true); false keeps the globals stage's pose and moves T_Est and beta only (much cheaper)}
+      warm_free_form_pose: {type: bool, doc: the same for a warm-started fit (init given; default true); false holds the pose the globals stage found from the previous frame}
       damping: {type: number, min: 0, required: true, doc: initial Levenberg-Marquardt damping on diag of the globals block}
       max_rotation_step: {type: number, min: 0, required: true, doc: largest joint rotation change (rad) of one step; longer steps are scaled down}
       tolerance: {type: number, min: 0, required: true, doc: stop a stage when the energy falls by less than this fraction}

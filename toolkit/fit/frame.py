@@ -569,7 +569,7 @@ def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zer
     timings["globals"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     free = prob.free.copy()
-    if not s.get("free_form_pose", True):
+    if not s.get("free_form_pose", True) or (init is not None and not s.get("warm_free_form_pose", True)):
         free[:3 * model.n_joints + 3] = False
     state, energy, terms, n_it = _iterate(prob, partial(_evaluate, prob, with_globals=bool(free.any())), state,
                                           s["iterations_free"], sig[-1:], True, free, model.n_vertices)
