@@ -50,20 +50,19 @@ def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: s
         reg = FrameFit.load(reg_path)
         if which == "naive" and spec["colour"]:
             _write_parametric(npz, reg, model, seq.units)
-        elif which == "naive":
+            done.append(frame)
+            continue
+        scan = seq.load_scan(frame, clean=True)
+        if which == "naive":
             # untextured scans are registered as cloth, so the as-if-naked fit (BUFF's l_skin) is made here
-            scan = seq.load_scan(frame, clean=True)
-            weights = {**spec["weights"], "skin": default_weights()["skin"]}
-            fit = fit_frame(scan, model, labels=None, weights=weights, init=reg, settings=spec["solver"])
-            _write_parametric(npz, fit, model, seq.units)
+            labels, weights = None, {**spec["weights"], "skin": default_weights()["skin"]}
         else:
-            scan = seq.load_scan(frame, clean=True)
             labels = frame_labels(out, frame, scan)
             if not np.any(labels == 0):
                 labels = np.zeros_like(labels)
             weights = {**spec["weights"], "outside": 0.0, "fit": 0.0}
-            fit = fit_frame(scan, model, labels=labels, weights=weights, init=reg, settings=spec["solver"])
-            _write_parametric(npz, fit, model, seq.units)
+        fit = fit_frame(scan, model, labels=labels, weights=weights, init=reg, settings=spec["solver"])
+        _write_parametric(npz, fit, model, seq.units)
         done.append(frame)
     return done
 

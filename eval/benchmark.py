@@ -70,9 +70,7 @@ def _merge_reports(parts: dict[str, Path], out: Path, header: list[str]) -> Path
     for name, folder in parts.items():
         text = (folder / "report.md").read_text()
         text = re.sub(r"\]\((?!https?:|/)([^)]+)\)", lambda m: f"]({name}/{m.group(1)})", text)
-        text = re.sub(r"^# ", "## ", text, count=1, flags=re.M)
-        lines += [re.sub(r"^(#+) ", r"#\1 ", line) if line.startswith("##") else line
-                  for line in text.splitlines()] + [""]
+        lines += re.sub(r"^(#+) ", r"#\1 ", text, flags=re.M).splitlines() + [""]
     with atomic_path(out / "report.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
     return out / "report.md"

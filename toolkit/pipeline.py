@@ -201,9 +201,10 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     if fu_npz.is_file() and not force:
         return {"reused": True}
     t0 = time.perf_counter()
-    parts, per_frame = [], math.ceil(max_points / len(frames))
+    parts, betas, per_frame = [], [], math.ceil(max_points / len(frames))
     for frame in frames:
         reg = FrameFit.load(stage_path(out, "registration", seq.name, frame, "npz"))
+        betas.append(reg.beta)
         scan = seq.load_scan(frame, clean=True)
         posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
         labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
@@ -216,11 +217,10 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     write_ply(out / "fusion" / "fusion_scan.ply", fused.points * scale, colors=colors, normals=fused.normals)
     write_npy(out / "fusion" / "fusion_scan_labels.npy", fused.labels.astype(np.int8))
     t_scan = time.perf_counter() - t0
-    betas = np.mean([FrameFit.load(stage_path(out, "registration", seq.name, f, "npz")).beta for f in frames], 0)
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(out / "fusion" / "fusion_scan.ply"))
-    fu = fit_frame(canon, model, labels=fused.labels, weights=spec["weights"], beta=betas, zero_pose=True,
+    fu = fit_frame(canon, model, labels=fused.labels, weights=spec["weights"], beta=np.mean(betas, axis=0), zero_pose=True,
                    settings=spec["solver"])
     fu.save(fu_npz, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
@@ -367,7 +367,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     st = stages["refinement"] = StageLog()
     t0 = time.perf_counter()
     res = run_tasks(refine_frames, [(ref, c, str(out), model_name, options.all_cloth, use_fusion, options.force)
-                                    for c in chunks(done, math.ceil(len(done) / (workers * 2)) or 1)],
+                                    for c in chunks(done, math.ceil(len(done) / (workers * 2)))],
                     desc="refinement", **kw)
     _collect(st, [r for chunk in res for r in chunk])
     st.seconds = time.perf_counter() - t0
