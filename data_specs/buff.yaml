@@ -47,6 +47,9 @@ solver:
   pose_depth_stages: [3, 5, 8]
   iterations_globals: 8
   iterations_free: 3
+  # a registration warm-started from the previous frame: 2 instead of 3 joint pose + template iterations
+  # cut its time by about a fifth (see README, "Measured")
+  iterations_free_warm: 2
   free_form_pose: true
   # false: warm-started registration 0.89 s instead of 1.12 s CPU a frame, but the quick benchmark's
   # detailed error 2.14 instead of 1.81 mm (the pose from the proxy stage alone is less exact)

@@ -77,6 +77,7 @@ keys:
       pose_depth_stages: {type: list, items: {type: int}, required: true, doc: globals sub-stages freeing joints up to this tree depth (SMPL - 3 ankles and spine3, 5 shoulders and head, 8 all)}
       iterations_globals: {type: int, min: 0, required: true, doc: pose, translation and shape iterations per depth stage}
       iterations_free: {type: int, min: 0, required: true, doc: joint iterations of globals and the free-form template}
+      iterations_free_warm: {type: int, min: 0, doc: the same for a fit warm-started from the previous frame with the pose free (the registration of a sequence); default iterations_free}
       free_form_pose: {type: bool, doc: the free-form stage also moves pose and translation (default true); false keeps the globals stage's pose and moves T_Est and beta only (much cheaper)}
       warm_free_form_pose: {type: bool, doc: the same for a warm-started fit (init given; default true); false holds the pose the globals stage found from the previous frame}
       damping: {type: number, min: 0, required: true, doc: initial Levenberg-Marquardt damping on diag of the globals block}

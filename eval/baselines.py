@@ -75,7 +75,7 @@ def run_baselines(results: str | Path, which: tuple[str, ...] = BASELINES, worke
     written = {}
     for run_json in sorted(Path(results).absolute().glob("*/*/run.json")):
         run = json.loads(run_json.read_text())
-        ref = SequenceRef(run["dataset"], run["subject"], run["sequence"])
+        ref = SequenceRef(run["dataset"], run["subject"], run["sequence"], run.get("spec"))
         out = run_json.parent
         frames = run["registered"]
         for name in which:

@@ -194,12 +194,17 @@ def main(argv: list[str] | None = None) -> int:
               f"median time {np.median([r['time_s'] for r in rs]):5.2f} s per frame "
               f"({np.median([r['cpu_s'] for r in rs]):5.2f} s CPU)")
     if profiler is not None:
-        from toolkit.io_atomic import atomic_path
-
-        with atomic_path(args.profile) as tmp:
-            tmp.write_text(profiler.output_html())
-        print(profiler.output_text(show_all=False, unicode=False, color=False))
+        write_profile(profiler, args.profile)
     return 0
+
+
+def write_profile(profiler, path: str) -> None:
+    """Write a pyinstrument profile as HTML to path and print its text tree."""
+    from toolkit.io_atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(profiler.output_html())
+    print(profiler.output_text(show_all=False, unicode=False, color=False))
 
 
 if __name__ == "__main__":

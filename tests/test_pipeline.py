@@ -110,3 +110,29 @@ def test_sequence_folder_without_dataset_json_far_from_origin(dataset, tmp_path)
     body, _ = read_mesh(tmp_path / "out" / run["subject"] / SEQ / "detailed" / f"{SEQ}.000001.ply")
     scan, _ = read_mesh(seq_dir / f"{SEQ}.000001.ply")
     assert np.abs(np.median(body, 0) - np.median(scan, 0)).max() < 60
+
+
+def test_spec_file_replaces_the_dataset_spec_in_the_workers(dataset, fitted, tmp_path):
+    from toolkit.body import load_model
+    from toolkit.fit.frame import FrameFit
+
+    spec = tmp_path / "no_free_form.yaml"
+    spec.write_text("extends: buff\nsolver: {iterations_free: 0, iterations_free_warm: 0}\n")
+    out = tmp_path / "out"
+    run = fit_path(dataset, out, FitOptions(model="test", frames="0:8:4", workers=2, chunk=1, spec=str(spec)))[0]
+    assert run["spec"] == str(spec) and run["registered"] == [1, 5]
+    model = load_model("test")
+
+    def displacement(root, f):
+        reg = FrameFit.load(root / "00001" / SEQ / "registration" / f"{SEQ}.{f:06d}.npz")
+        return np.abs(reg.T_Est - model.rest_shape(reg.beta)).max()
+
+    assert max(displacement(out, f) for f in (1, 5)) < 1e-9  # no free-form stage ran in either task
+    assert displacement(fitted[0], 5) > 1e-4
+
+
+def test_misspelt_spec_key_names_the_file(dataset, tmp_path):
+    spec = tmp_path / "typo.yaml"
+    spec.write_text("extends: buff\nsolver: {iterations_fre: 0}\n")
+    with pytest.raises(UnderclothError, match="typo.yaml.*iterations_fre.*did you mean"):
+        fit_path(dataset, tmp_path / "out", FitOptions(model="test", frames="0:8:4", spec=str(spec)))

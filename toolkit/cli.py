@@ -113,6 +113,9 @@ def _add_fit(sub):
                    help="consecutive frames per registration task (default 10; each warm-starts from the previous)")
     p.add_argument("--force", action="store_true", help="redo finished frames and stages")
     p.add_argument("--strict", action="store_true", help="stop at an unreadable frame instead of skipping it")
+    p.add_argument("--spec", metavar="KIND_OR_YAML",
+                   help="data spec to use instead of the dataset's kind: a name in data_specs/ or a YAML file "
+                        "(e.g. one with 'extends: buff' that changes weights or solver settings; see README)")
     p.add_argument("--baselines", nargs="*", choices=("naive", "visible_skin"), metavar="NAME",
                    help="also write baseline bodies (naive, visible_skin; no name = both) beside detailed/")
     p.set_defaults(func=_run_fit)
@@ -122,7 +125,8 @@ def _run_fit(args) -> int:
     from toolkit.pipeline import FitOptions, fit_path
 
     opts = FitOptions(model=args.model, frames=args.frames, all_cloth=args.all_cloth, workers=args.workers,
-                      scheduler=args.scheduler, force=args.force, strict=args.strict, chunk=args.chunk)
+                      scheduler=args.scheduler, force=args.force, strict=args.strict, chunk=args.chunk,
+                      spec=args.spec)
     for run in fit_path(args.path, args.out, opts, subject=args.subject, sequence=args.sequence):
         t = run["timings"]
         print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames in {t['total']:.1f} s "

@@ -34,7 +34,8 @@ REGISTRATION_CHUNK = 10  # frames per registration task: the same split (so the 
 class FitOptions:
     """Settings of `undercloth fit`: model name or path (None = the subject's gender), frame
     selection "a:b:step" over the sequence's frame list, the all-cloth ablation, workers,
-    Dask scheduler address, force re-running, strict (stop on an unreadable frame)."""
+    Dask scheduler address, force re-running, strict (stop on an unreadable frame), spec (a data spec
+    kind or YAML file used instead of the dataset's own, for ablations of weights and solver settings)."""
 
     model: str | None = None
     frames: str | None = None
@@ -45,20 +46,23 @@ class FitOptions:
     strict: bool = False
     chunk: int | None = None
     max_fusion_points: int = 200_000
+    spec: str | None = None
 
 
 @dataclass(frozen=True)
 class SequenceRef:
-    """A picklable handle that reopens a sequence in a worker process: dataset path, subject, name."""
+    """A picklable handle that reopens a sequence in a worker process: dataset path, subject, name and
+    the data spec in use (None = the dataset's kind)."""
 
     path: str
     subject: str
     name: str
+    spec: str | None = None
 
     def open(self):
         from toolkit.datasets import Dataset
 
-        return Dataset(self.path).sequence(self.subject, self.name)
+        return Dataset(self.path, kind=self.spec).sequence(self.subject, self.name)
 
 
 @dataclass
@@ -311,7 +315,10 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     from toolkit.body.model import SHIPPED, resolve_model_path
 
     out = Path(out_root).absolute() / seq.subject / seq.name
-    ref = SequenceRef(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name)
+    spec_arg = options.spec
+    if spec_arg and Path(spec_arg).suffix in (".yaml", ".yml"):
+        spec_arg = str(Path(spec_arg).absolute())
+    ref = SequenceRef(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name, spec_arg)
     model_name = options.model or seq.dataset.model_name(seq.subject)
     if model_name not in SHIPPED:
         model_name = str(resolve_model_path(model_name).absolute())
@@ -376,7 +383,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     timings = {k: (previous[k] if v.fitted == 0 and k in previous else v.seconds) for k, v in stages.items()}
     run = {
         "subject": seq.subject, "sequence": seq.name, "dataset": ref.path,
-        "kind": seq.kind, "units": seq.units, "fps": seq.fps, "model": model_name,
+        "kind": seq.kind, "spec": spec_arg, "units": seq.units, "fps": seq.fps, "model": model_name,
         "settings": {**asdict(options), "weights": spec["weights"], "refine": spec["refine"],
                      "fusion": spec["fusion"]},
         "frames": frames, "registered": done, "fusion_frames": fusion_frames if use_fusion else [],
@@ -396,7 +403,7 @@ def fit_path(path: str | Path, out: str | Path, options: FitOptions, subject: st
     """`undercloth fit`: every selected sequence of a dataset root, or the one sequence folder given."""
     from toolkit.datasets import Dataset
 
-    ds = Dataset(path)
+    ds = Dataset(path, kind=options.spec)
     seqs = ds.sequences(subject)
     if sequence:
         seqs = [s for s in seqs if s.name == sequence]

@@ -273,10 +273,13 @@ def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_fr
 def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: np.ndarray, unit: float,
                     weight: float = 1.0) -> TermLin:
     """Given 3-D joints (J, 3) (valid (J,) bool) against the joints regressed from the posed vertices,
-    lambda = weight over the number of valid joints: landmarks for the pose (globals only)."""
+    lambda = weight over the number of valid joints: landmarks for the pose (globals only; Jg None when
+    body has no global Jacobian)."""
     n = body.vertices.shape[0]
     Jr = J_regressor[valid]
     s = np.sqrt(weight / max(valid.sum(), 1)) / unit
     r = s * (np.asarray(Jr @ body.vertices) - joints[valid]).reshape(-1)
-    Jg = s * np.asarray(Jr @ body.d_globals.reshape(n, -1)).reshape(-1, body.d_globals.shape[2])
+    Jg = None
+    if body.d_globals is not None:
+        Jg = s * np.asarray(Jr @ body.d_globals.reshape(n, -1)).reshape(-1, body.d_globals.shape[2])
     return TermLin("joints", r, Jg, None, None, float(r @ r))
