@@ -1,7 +1,7 @@
 """Benchmark and accuracy check of the single-frame fit on synthetic frames (medians, mm, seconds).
 
     python -m eval.bench_fit [--model neutral] [--frames 5] [--points 100000] [--cases naked,register,clothed]
-        [--profile out.html]
+        [--spec buff|YAML] [--profile out.html]
 
 Frames are made from the model itself: a random shape and pose, the posed body
 sampled at `--points` surface points (naked), or the same body under a smooth
@@ -130,7 +130,7 @@ def run_case(model: BodyModel, case: str, frame: SyntheticFrame, **kw) -> dict:
 
     labels = frame.labels if case == "clothed" else None
     if case == "naive":
-        kw = dict(kw, settings=dict(default_settings(), iterations_free=0))
+        kw = dict(kw, settings=dict(kw.get("settings") or default_settings(), iterations_free=0))
     t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_frame(frame.scan, model, labels=labels, **kw)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
@@ -155,8 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--holes", type=float, default=0.0, help="fraction of points removed in patches")
     parser.add_argument("--outliers", type=float, default=0.0, help="fraction of far outlier points added")
     parser.add_argument("--noise-mm", type=float, default=0.0)
+    parser.add_argument("--spec", default="buff", help="data spec (kind or YAML) giving weights and solver settings")
     parser.add_argument("--profile", default=None, help="write a pyinstrument HTML profile of the fits here")
     args = parser.parse_args(argv)
+    from toolkit.specs import load_spec
+
+    spec = load_spec(args.spec)
+    fit_kw = {"weights": spec["weights"], "settings": spec["solver"]}
     model = load_model(args.model)
     cases = args.cases.split(",")
     warm = synthetic_frame(model, np.random.default_rng(10_000), 5000)
@@ -178,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             frame = naked if c == "naked" else clothed
             if profiler is not None:
                 profiler.start()
-            r = run_case(model, c, frame)
+            r = run_case(model, c, frame, **fit_kw)
             if profiler is not None:
                 profiler.stop()
             results[c].append(r)
