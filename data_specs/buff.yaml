@@ -26,6 +26,10 @@ labels:
   2: lower garment
   3: further garments
 weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
+# The all-cloth ablation labels every point cloth, so E_fit's weight field is uniform (no skin to decay
+# from): there, the paper's weight for scans that are all cloth (INRIA, l_fit = 1). With l_fit = 3 the
+# uniform pull draws the body into loose trousers (README, "Measured": 5.20 instead of 4.15 mm).
+all_cloth_weights: {fit: 1}
 refine: {skin_factor: 10}
 solver:
   length_unit_m: 0.05

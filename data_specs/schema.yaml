@@ -48,6 +48,15 @@ keys:
       cpl: {type: number, min: 0, required: true}
       prior: {type: number, min: 0, required: true}
       joints: {type: number, min: 0, doc: weight of the given-landmark term (init_joints.npz joints against the body's regressed joints) in every fit of a frame; 0 or absent = landmarks initialise the pose only}
+  all_cloth_weights:
+    type: dict
+    doc: weights that replace those above in the fusion and refinement stages of the all-cloth ablation (`undercloth fit --all-cloth`)
+    keys:
+      skin: {type: number, min: 0}
+      outside: {type: number, min: 0}
+      fit: {type: number, min: 0}
+      cpl: {type: number, min: 0}
+      prior: {type: number, min: 0}
   refine:
     type: dict
     required: true

@@ -73,3 +73,16 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
     assert list(tmp_path.iterdir()) == []
     write_json(target, {"a": np.float32(1.5)})
     assert target.read_text().strip().startswith("{") and list(tmp_path.iterdir()) == [target]
+
+
+def test_all_cloth_ablation_takes_the_spec_all_cloth_weights():
+    from toolkit.pipeline import stage_weights
+    from toolkit.specs import load_spec
+
+    spec = load_spec("buff")
+    assert stage_weights(spec, False) == spec["weights"]
+    ablation = stage_weights(spec, True)
+    assert ablation == {**spec["weights"], "fit": spec["all_cloth_weights"]["fit"]} and ablation["fit"] != 3
+    ablation["skin"] = -1.0
+    assert spec["weights"]["skin"] == 100  # a copy
+    assert stage_weights({"weights": {"fit": 3}}, True) == {"fit": 3}

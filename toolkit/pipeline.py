@@ -117,6 +117,12 @@ def _summary(fit, frame: int, seconds: float) -> dict:
     return {"frame": frame, "seconds": seconds, "energies": fit.energies, "iterations": fit.iterations}
 
 
+def stage_weights(spec: dict, all_cloth: bool) -> dict:
+    """The objective weights of the fusion and refinement stages: the spec's, with its
+    `all_cloth_weights` on top in the all-cloth ablation (a copy)."""
+    return {**spec["weights"], **(spec.get("all_cloth_weights") or {} if all_cloth else {})}
+
+
 def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: str, force: bool,
                    strict: bool) -> list[dict]:
     """Stage 1 task: fit consecutive frames (T_cloth^k, theta_k), warm-started from the previous frame.
@@ -224,8 +230,8 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(out / "fusion" / "fusion_scan.ply"))
-    fu = fit_frame(canon, model, labels=fused.labels, weights=spec["weights"], beta=np.mean(betas, axis=0), zero_pose=True,
-                   settings=spec["solver"])
+    fu = fit_frame(canon, model, labels=fused.labels, weights=stage_weights(spec, all_cloth),
+                   beta=np.mean(betas, axis=0), zero_pose=True, settings=spec["solver"])
     fu.save(fu_npz, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
             "fusion_mesh_seconds": time.perf_counter() - t0, "energies": fu.energies}
@@ -241,7 +247,7 @@ def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str
 
     seq, out = ref.open(), Path(out)
     model, spec = cached_model(model_name), seq.dataset.spec
-    weights = dict(spec["weights"])
+    weights = stage_weights(spec, all_cloth)
     weights["skin"] *= spec["refine"]["skin_factor"]
     fu = FrameFit.load(out / "fusion" / "fusion_mesh.npz") if use_fusion else None
     units_scale = 1.0 / seq.dataset.scale
@@ -384,7 +390,8 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     run = {
         "subject": seq.subject, "sequence": seq.name, "dataset": ref.path,
         "kind": seq.kind, "spec": spec_arg, "units": seq.units, "fps": seq.fps, "model": model_name,
-        "settings": {**asdict(options), "weights": spec["weights"], "refine": spec["refine"],
+        "settings": {**asdict(options), "weights": spec["weights"],
+                     "fusion_refinement_weights": stage_weights(spec, options.all_cloth), "refine": spec["refine"],
                      "fusion": spec["fusion"]},
         "frames": frames, "registered": done, "fusion_frames": fusion_frames if use_fusion else [],
         "versions": _versions(),
