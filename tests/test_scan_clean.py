@@ -204,3 +204,34 @@ def test_downsample_n_and_voxel():
     assert len(np.unique(np.floor(P / 0.03).astype(int), axis=0)) == v.n_points
     with pytest.raises(ValueError):
         downsample(scan)
+
+
+def _reference_unique_rows(a):
+    """First occurrences sorted by position and the inverse, from np.unique."""
+    _, first, inverse = np.unique(a, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    position = np.empty_like(order)
+    position[order] = np.arange(len(order))
+    return first[order], position[inverse.ravel()]
+
+
+def test_unique_rows_matches_np_unique_with_and_without_hash_collisions():
+    from toolkit.scan.clean import _HASH_MULTIPLIERS, unique_rows, unique_rows_exact
+
+    rng = np.random.default_rng(5)
+    a = rng.integers(-2_000_000, 2_000_000, size=(20_000, 3))
+    a[rng.choice(len(a), 300)] = a[rng.choice(len(a), 300)]
+    for f in (unique_rows, unique_rows_exact):
+        first, inverse = f(a)
+        ref_first, ref_inverse = _reference_unique_rows(a)
+        assert np.array_equal(first, ref_first) and np.array_equal(inverse, ref_inverse)
+        assert np.array_equal(a[first][inverse], a)
+    # two different rows with one hash: (x1 m0) ^ y1 == (x2 m0) ^ y2
+    m0 = _HASH_MULTIPLIERS[0]
+    x1, y1, x2 = np.uint64(12345), np.uint64(678), np.uint64(999)
+    with np.errstate(over="ignore"):
+        y2 = (x1 * m0) ^ y1 ^ (x2 * m0)
+    b = np.array([[x1, y1], [x2, y2], [x1, y1]], dtype=np.uint64).view(np.int64)
+    first, inverse = unique_rows(b)
+    assert first.tolist() == [0, 1] and inverse.tolist() == [0, 1, 0]
+    assert unique_rows(np.zeros((0, 3), np.int64))[0].shape == (0,)

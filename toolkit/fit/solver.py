@@ -44,7 +44,7 @@ class ScalarFactor:
         b = np.ascontiguousarray(b, dtype=np.float64)
         if self._chol is None:
             return self._lu.solve(b)
-        x = np.zeros_like(b)
+        x = np.empty_like(b)  # every entry is written by the solve
         self._chol.solve(b, x)
         if b.ndim == 2:
             # cholespy 2.2 never frees its (N, k) right-hand-side buffer in its destructor, only when a later
