@@ -21,7 +21,9 @@ joint J_m by dJ moves every point skinned to its subtree by
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -32,15 +34,27 @@ from toolkit.body.model import BodyModel
 @dataclass
 class BodyJacobian:
     """Posed body and its derivatives: `posed` (lbs.Posed), `d_globals` (N, 3, P) with columns
-    [pose 3 J | trans 3 | beta B] (None when not computed), `d_template` (N, 3, 3) block diagonal; `n_pose`, `n_betas` sizes;
-    `with_template` False tells the fit terms to leave out their template columns."""
+    [pose 3 J | trans 3 | beta B] (None when not computed; computed by `globals_fn` on first use, so a
+    state that is only scored never pays for it), `d_template` (N, 3, 3) block diagonal; `n_pose`,
+    `n_betas` sizes; `with_template` False tells the fit terms to leave out their template columns."""
 
     posed: Posed
-    d_globals: np.ndarray | None
     d_template: np.ndarray
     n_pose: int
     n_betas: int
     with_template: bool = True
+    globals_fn: Callable[[], np.ndarray] | None = field(default=None, repr=False)
+    _d_globals: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    @property
+    def has_globals(self) -> bool:
+        return self.globals_fn is not None or self._d_globals is not None
+
+    @property
+    def d_globals(self) -> np.ndarray | None:
+        if self._d_globals is None and self.globals_fn is not None:
+            self._d_globals, self.globals_fn = self.globals_fn(), None
+        return self._d_globals
 
     @property
     def vertices(self) -> np.ndarray:
@@ -112,20 +126,27 @@ def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.nd
     skips the global columns (d_globals None) for steps that move the template only;
     with_template is passed on to the result (see BodyJacobian).
     """
-    nj, nb, n = model.n_joints, model.n_betas, model.n_vertices
+    nj, nb = model.n_joints, model.n_betas
     beta = np.zeros(nb) if beta is None else np.asarray(beta, dtype=np.float64).reshape(-1)
     if beta.shape[0] < nb:
         beta = np.concatenate([beta, np.zeros(nb - beta.shape[0])])
     if beta_moves_template is None:
         beta_moves_template = template is None
     posed = pose_body(model, pose, trans, beta, template)
-    if not with_globals:
-        return BodyJacobian(posed=posed, d_globals=None, d_template=np.ascontiguousarray(posed.vertex_transforms[:, :, :3]),
-                            n_pose=3 * nj, n_betas=nb, with_template=with_template)
-    pose = np.zeros((nj, 3)) if pose is None else np.asarray(pose, dtype=np.float64).reshape(nj, 3)
+    TR = np.ascontiguousarray(posed.vertex_transforms[:, :, :3])
+    pose = np.zeros((nj, 3)) if pose is None else np.array(pose, dtype=np.float64).reshape(nj, 3)  # a copy: used later
+    fn = partial(_globals_jacobian, model, pose, posed, TR, beta_moves_template) if with_globals else None
+    return BodyJacobian(posed=posed, d_template=TR, n_pose=3 * nj, n_betas=nb, with_template=with_template,
+                        globals_fn=fn)
+
+
+def _globals_jacobian(model: BodyModel, pose: np.ndarray, posed: Posed, TR: np.ndarray,
+                      beta_moves_template: bool) -> np.ndarray:
+    """d_globals (N, 3, P) of a posed body (see body_jacobian); TR (N, 3, 3) the blended rotations."""
+    nj, nb, n = model.n_joints, model.n_betas, model.n_vertices
     c = _model_constants(model)
     W, D = c["jac_W"], c["jac_D"]
-    R, A, T = posed.R, posed.A, posed.vertex_transforms
+    R, A = posed.R, posed.A
     t = posed.rest_vertices
     G_R = _world_rotations(R, model.parents)
     g = posed.joints
@@ -140,7 +161,6 @@ def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.nd
     d_pose = np.ascontiguousarray(u.transpose(2, 0, 1)) @ Q  # (J, N, 9)
     d_globals[:, :, :3 * nj].reshape(n, 3, nj, 3)[...] = d_pose.reshape(nj, n, 3, 3).transpose(1, 2, 0, 3)
 
-    TR = np.ascontiguousarray(T[:, :, :3])
     if model.posedirs is not None:
         dpf = _rotation_derivatives(pose, R)[1:].reshape(nj - 1, 9, 3)  # d pose_feature / d r_kc
         drest = (c["jac_posedirs"] @ dpf).reshape(nj - 1, n, 3, 3).transpose(1, 2, 0, 3).reshape(n, 3, -1)
@@ -155,8 +175,7 @@ def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.nd
     d_globals[:, :, 3 * nj + 3:] = d_beta
 
     d_globals[:, :, 3 * nj:3 * nj + 3] = c["jac_wsum"][:, None, None] * np.eye(3)
-    return BodyJacobian(posed=posed, d_globals=d_globals, d_template=TR, n_pose=3 * nj, n_betas=nb,
-                        with_template=with_template)
+    return d_globals
 
 
 _AXIS_SKEW = skew(np.eye(3))  # (3e, 3, 3): [e_e]_x

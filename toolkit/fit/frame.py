@@ -284,11 +284,10 @@ def _data_terms(prob: _Problem, body, sigma: float, reverse: bool, vertex_ids: n
     return out
 
 
-def _evaluate(prob: _Problem, state: T.BodyState, sigma: float, with_globals: bool = True, jacobians: bool = True):
-    """All terms of the full model linearised at `state` (globals and T_Est, or T_Est only): (terms, true energy).
-    jacobians False leaves the Jacobians out (residuals and energies only: a state that takes no further step)."""
+def _evaluate(prob: _Problem, state: T.BodyState, sigma: float, with_globals: bool = True):
+    """All terms of the full model linearised at `state` (globals and T_Est, or T_Est only): (terms, true energy)."""
     model, w = prob.model, prob.w
-    body = state.linearise(model, with_globals and jacobians, with_template=jacobians)
+    body = state.linearise(model, with_globals)
     out = []
     if prob.any_skin and w["skin"] > 0:
         out.append(T.skin_term(body, model.f, prob.skin_points, w["skin"], sigma, prob.unit, prob.skin_normals,
@@ -309,12 +308,12 @@ def _joint_terms(prob: _Problem, body, J_regressor) -> list:
     return [T.joint_residuals(body, J_regressor, np.nan_to_num(prob.joints), valid, prob.unit, prob.w["joints"])]
 
 
-def _evaluate_proxy(prob: _Problem, state: T.BodyState, sigma: float, n_skin: int, jacobians: bool = True):
+def _evaluate_proxy(prob: _Problem, state: T.BodyState, sigma: float, n_skin: int):
     """The globals-stage terms on the proxy vertex subset (T_Est fixed, so E_cpl is left out), with the
-    first n_skin skin points and the body-to-skin reverse term: (terms, energy); jacobians as in _evaluate."""
+    first n_skin skin points and the body-to-skin reverse term: (terms, energy)."""
     px, w = prob.proxy, prob.w
     sub_state = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids])
-    body = sub_state.linearise(px.model, with_globals=jacobians, with_template=False)
+    body = sub_state.linearise(px.model, with_template=False)
     out = []
     if prob.any_skin and w["skin"] > 0:
         n = np.einsum("nab,nb->na", body.d_template, px.normals)
@@ -339,9 +338,9 @@ def _energies(terms: list[T.TermLin]) -> dict:
 
 def _iterate(prob: _Problem, evaluate, state: T.BodyState, n_iter: int, sigmas: list[float], with_D: bool,
              free: np.ndarray, n_vertices: int):
-    """Levenberg-Marquardt iterations, correspondences recomputed by evaluate(state, sigma[, jacobians]) ->
-    (terms, energy) every time: (state, energy, terms, evaluations); the last iteration's trials are scored
-    without Jacobians (no step follows them), so the returned terms may carry none.
+    """Levenberg-Marquardt iterations, correspondences recomputed by evaluate(state, sigma) -> (terms,
+    energy) every time: (state, energy, terms, evaluations). The terms compute their Jacobians when a step
+    is prepared from them, so rejected trials and the final state cost only their residuals.
 
     Iteration k uses the Geman-McClure scale sigmas[min(k, len - 1)]; a trial state is scored with the next
     iteration's scale (the current state is re-scored from its stored distances, no new query)."""
@@ -364,7 +363,7 @@ def _iterate(prob: _Problem, evaluate, state: T.BodyState, n_iter: int, sigmas: 
                 f = prob.s["max_rotation_step"] / rot
                 dx, dD = dx * f, None if dD is None else dD * f
             trial = state.with_step(dx, dD)
-            t_terms, t_energy = evaluate(trial, sigma_of(it + 1), jacobians=it < n_iter - 1)
+            t_terms, t_energy = evaluate(trial, sigma_of(it + 1))
             done += 1
             if t_energy <= energy_next or pred <= 1e-12 * max(energy, 1e-30):
                 break

@@ -16,7 +16,9 @@ Lengths are metres; residuals are divided by `unit` (metres per unit length).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,19 +27,35 @@ from toolkit.body.jacobians import BodyJacobian, body_jacobian
 from toolkit.body.model import BodyModel
 
 
-@dataclass
 class TermLin:
     """One linearised term: r (M,), Jg (M, P) or None, JD csr (M, 3 N) or None, C0 csr (N, N) or its
-    diagonal (N,) or None,
-    energy (float, weighted true value), name."""
+    diagonal (N,) or None, energy (float, weighted true value), name, robust (scale, distances) of a
+    Geman-McClure term. The Jacobians are given, or computed by `jacobians() -> (Jg, JD, C0)` on first
+    use, so that a trial state the solver rejects (or the last one, which takes no step) costs only its
+    residuals."""
 
-    name: str
-    r: np.ndarray
-    Jg: np.ndarray | None
-    JD: sp.csr_matrix | None
-    C0: sp.csr_matrix | None
-    energy: float
-    robust: tuple[float, np.ndarray] | None = None
+    def __init__(self, name: str, r: np.ndarray, Jg: np.ndarray | None = None, JD: sp.csr_matrix | None = None,
+                 C0: sp.csr_matrix | np.ndarray | None = None, energy: float = 0.0,
+                 robust: tuple[float, np.ndarray] | None = None, jacobians: Callable[[], tuple] | None = None):
+        self.name, self.r, self.energy, self.robust = name, r, energy, robust
+        self._blocks, self._jacobians = (Jg, JD, C0), jacobians
+
+    def _block(self, i: int):
+        if self._jacobians is not None:
+            self._blocks, self._jacobians = self._jacobians(), None
+        return self._blocks[i]
+
+    @property
+    def Jg(self) -> np.ndarray | None:
+        return self._block(0)
+
+    @property
+    def JD(self) -> sp.csr_matrix | None:
+        return self._block(1)
+
+    @property
+    def C0(self) -> sp.csr_matrix | np.ndarray | None:
+        return self._block(2)
 
     def energy_at(self, sigma_units: float) -> float:
         """The term's energy with another Geman-McClure scale (robust terms; others unchanged)."""
@@ -124,8 +142,7 @@ def skin_residuals(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, fa
     c = np.einsum("sk,skc->sc", bary, v[vert])
     r = sqrt_w * np.einsum("sc,sc->s", normal, points - c)
     coef = -sqrt_w[:, None] * bary
-    Jg, JD, C0 = _vertex_rows_to_jacobians(body, coef, vert, normal)
-    return TermLin("skin", r, Jg, JD, C0, energy)
+    return TermLin("skin", r, energy=energy, jacobians=partial(_vertex_rows_to_jacobians, body, coef, vert, normal))
 
 
 def _normal_gate(rho: np.ndarray, w_irls: np.ndarray, n_a: np.ndarray | None, n_b: np.ndarray, min_dot: float,
@@ -198,10 +215,8 @@ def vertex_plane_residuals(body: BodyJacobian, name: str, idx: np.ndarray, targe
     scan points q (M, 3) with normals n (M, 3)."""
     v = body.vertices[idx]
     r = sqrt_w * np.einsum("ic,ic->i", normals, v - targets)
-    coef = sqrt_w[:, None]
-    vert = idx[:, None]
-    Jg, JD, C0 = _vertex_rows_to_jacobians(body, coef, vert, normals)
-    return TermLin(name, r, Jg, JD, C0, energy)
+    return TermLin(name, r, energy=energy,
+                   jacobians=partial(_vertex_rows_to_jacobians, body, sqrt_w[:, None], idx[:, None], normals))
 
 
 def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cloth: np.ndarray,
@@ -248,7 +263,7 @@ def coupling_term(D: np.ndarray, K: sp.csr_matrix) -> TermLin:
     """E_cpl on the displacement D (N, 3) = T_Est - M(beta, 0) with scalar operator K (from
     coupling_operator, weights and normalisation folded in): residuals (K D) per coordinate."""
     r = np.asarray(K @ D).reshape(-1)
-    return TermLin("cpl", r, None, K.kron3, K.KtK, float(r @ r))
+    return TermLin("cpl", r, None, K.kron3, K.KtK, energy=float(r @ r))
 
 
 def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_free: np.ndarray,
@@ -266,20 +281,21 @@ def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_fr
     rb = sb * state.beta
     Jb = np.zeros((nb, P))
     Jb[:, npose + 3:] = sb * np.eye(nb)
-    return (TermLin("pose_prior", rp, Jp, None, None, float(rp @ rp)),
-            TermLin("shape_prior", rb, Jb, None, None, float(rb @ rb)))
+    return (TermLin("pose_prior", rp, Jp, energy=float(rp @ rp)),
+            TermLin("shape_prior", rb, Jb, energy=float(rb @ rb)))
 
 
 def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: np.ndarray, unit: float,
                     weight: float = 1.0) -> TermLin:
     """Given 3-D joints (J, 3) (valid (J,) bool) against the joints regressed from the posed vertices,
     lambda = weight over the number of valid joints: landmarks for the pose (globals only; Jg None when
-    body has no global Jacobian)."""
+    body has no global Jacobian; computed on first use)."""
     n = body.vertices.shape[0]
     Jr = J_regressor[valid]
     s = np.sqrt(weight / max(valid.sum(), 1)) / unit
     r = s * (np.asarray(Jr @ body.vertices) - joints[valid]).reshape(-1)
-    Jg = None
-    if body.d_globals is not None:
-        Jg = s * np.asarray(Jr @ body.d_globals.reshape(n, -1)).reshape(-1, body.d_globals.shape[2])
-    return TermLin("joints", r, Jg, None, None, float(r @ r))
+
+    def jacobians():
+        d = body.d_globals
+        return None if d is None else s * np.asarray(Jr @ d.reshape(n, -1)).reshape(-1, d.shape[2]), None, None
+    return TermLin("joints", r, energy=float(r @ r), jacobians=jacobians)
