@@ -107,9 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 
         profiler = Profiler()
     rows = latency(seq, frames, model, spec, profiler)
-    spec_arg = str(Path(args.spec).absolute()) if args.spec and Path(args.spec).is_file() else args.spec
-    ref = SequenceRef(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name, spec_arg)
-    wall = throughput(ref, frames, model_name, args.workers, args.chunk)
+    wall = throughput(SequenceRef.of(seq, args.spec), frames, model_name, args.workers, args.chunk)
 
     warm = [r for r in rows if not r["cold"]]
     cold = [r for r in rows if r["cold"]]

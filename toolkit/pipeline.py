@@ -59,6 +59,13 @@ class SequenceRef:
     name: str
     spec: str | None = None
 
+    @classmethod
+    def of(cls, seq, spec: str | None = None) -> "SequenceRef":
+        """The handle of an open sequence with the spec given to `--spec` (a YAML path made absolute)."""
+        if spec and Path(spec).suffix in (".yaml", ".yml"):
+            spec = str(Path(spec).absolute())
+        return cls(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name, spec)
+
     def open(self):
         from toolkit.datasets import Dataset
 
@@ -120,7 +127,10 @@ def _summary(fit, frame: int, seconds: float) -> dict:
 def stage_weights(spec: dict, all_cloth: bool) -> dict:
     """The objective weights of the fusion and refinement stages: the spec's, with its
     `all_cloth_weights` on top in the all-cloth ablation (a copy)."""
-    return {**spec["weights"], **(spec.get("all_cloth_weights") or {} if all_cloth else {})}
+    weights = dict(spec["weights"])
+    if all_cloth:
+        weights.update(spec.get("all_cloth_weights") or {})
+    return weights
 
 
 def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: str, force: bool,
@@ -321,10 +331,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     from toolkit.body.model import SHIPPED, resolve_model_path
 
     out = Path(out_root).absolute() / seq.subject / seq.name
-    spec_arg = options.spec
-    if spec_arg and Path(spec_arg).suffix in (".yaml", ".yml"):
-        spec_arg = str(Path(spec_arg).absolute())
-    ref = SequenceRef(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name, spec_arg)
+    ref = SequenceRef.of(seq, options.spec)
     model_name = options.model or seq.dataset.model_name(seq.subject)
     if model_name not in SHIPPED:
         model_name = str(resolve_model_path(model_name).absolute())
@@ -389,7 +396,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     timings = {k: (previous[k] if v.fitted == 0 and k in previous else v.seconds) for k, v in stages.items()}
     run = {
         "subject": seq.subject, "sequence": seq.name, "dataset": ref.path,
-        "kind": seq.kind, "spec": spec_arg, "units": seq.units, "fps": seq.fps, "model": model_name,
+        "kind": seq.kind, "spec": ref.spec, "units": seq.units, "fps": seq.fps, "model": model_name,
         "settings": {**asdict(options), "weights": spec["weights"],
                      "fusion_refinement_weights": stage_weights(spec, options.all_cloth), "refine": spec["refine"],
                      "fusion": spec["fusion"]},

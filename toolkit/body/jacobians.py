@@ -47,10 +47,6 @@ class BodyJacobian:
     _d_globals: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @property
-    def has_globals(self) -> bool:
-        return self.globals_fn is not None or self._d_globals is not None
-
-    @property
     def d_globals(self) -> np.ndarray | None:
         if self._d_globals is None and self.globals_fn is not None:
             self._d_globals, self.globals_fn = self.globals_fn(), None

@@ -33,7 +33,8 @@ def unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for j in range(a.shape[1]):
         key = (key ^ a[:, j].view(np.uint64)) * _HASH_MULTIPLIERS[j % len(_HASH_MULTIPLIERS)]
     order = np.argsort(key)
-    same_key = key[order][1:] == key[order][:-1]
+    sorted_key = key[order]
+    same_key = sorted_key[1:] == sorted_key[:-1]
     s = a[order]
     if np.any(same_key & (s[1:] != s[:-1]).any(axis=1)):
         return unique_rows_exact(a)
