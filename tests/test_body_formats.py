@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from toolkit.body.formats import read_model_file
 from toolkit.body.model import SMPL_PARENTS, BodyModel, load_model
 from toolkit.errors import UnderclothError
 
@@ -63,7 +62,7 @@ def test_smpl_pickle_loads_without_chumpy(tmp_path, arrays, monkeypatch):
     assert b"chumpy.ch" in blob and "chumpy" not in sys.modules
     path = tmp_path / "basicModel_f_lbs_10_207_0_v1.0.0.pkl"
     path.write_bytes(blob)
-    m = read_model_file(path)
+    m = load_model(path)
     np.testing.assert_array_equal(m.v_template, arrays["v_template"])
     np.testing.assert_array_equal(m.shapedirs, arrays["shapedirs"])
     np.testing.assert_array_equal(m.posedirs, arrays["posedirs"])
@@ -81,7 +80,7 @@ def test_smpl_pickle_protocol0_and_coo(tmp_path, arrays, monkeypatch):
         blob = pickle.dumps(payload, protocol=0)
     path = tmp_path / "SMPL_MALE.pkl"
     path.write_bytes(blob)
-    m = read_model_file(path)
+    m = load_model(path)
     np.testing.assert_array_equal(m.weights, arrays["weights"])
     np.testing.assert_allclose(m.J_regressor.toarray(), arrays["J_regressor"].toarray())
     assert m.gender == "male"
@@ -96,7 +95,7 @@ def test_smplx_npz(tmp_path, arrays):
     np.savez(path, v_template=arrays["v_template"], f=arrays["f"], shapedirs=arrays["shapedirs"],
              posedirs=flat, J_regressor=arrays["J_regressor"].toarray(), weights=arrays["weights"],
              kintree_table=kintree, joint2num=np.array({"pelvis": 0}, dtype=object))
-    m = read_model_file(path)
+    m = load_model(path)
     np.testing.assert_allclose(m.posedirs, arrays["posedirs"])
     np.testing.assert_allclose(m.J_regressor, arrays["J_regressor"].toarray())
     np.testing.assert_array_equal(m.parents, SMPL_PARENTS)
@@ -160,3 +159,18 @@ def test_missing_unknown_and_corrupt_files(tmp_path):
 
 def test_models_are_body_models():
     assert isinstance(load_model("test"), BodyModel)
+
+
+def test_npz_that_would_unpickle_is_refused_without_numpy_jargon(tmp_path):
+    marker = tmp_path / "ran"
+    (tmp_path / "pickled.npz").write_bytes(pickle.dumps([1]))
+    np.save(tmp_path / "array.npy", np.zeros(3))
+    (tmp_path / "array.npy").rename(tmp_path / "array.npz")
+    objects = _model_arrays(f=np.array([open, str(marker)], dtype=object))
+    np.savez(tmp_path / "objects.npz", **objects)
+    for name, problem in (("pickled.npz", "not an npz archive"), ("array.npz", "not an npz archive"),
+                          ("objects.npz", "entry 'f' holds Python objects")):
+        with pytest.raises(UnderclothError, match=problem) as info:
+            load_model(tmp_path / name)
+        assert name in str(info.value) and "allow_pickle" not in str(info.value)
+    assert not marker.exists()

@@ -55,8 +55,7 @@ def _add_model(sub):
 
 
 def _run_model_info(args) -> int:
-    from toolkit.body.formats import model_summary
-    from toolkit.body.model import load_model
+    from toolkit.body.model import load_model, model_summary
 
     for key, value in model_summary(load_model(args.model)).items():
         print(f"{key + ':':20s} {value}")

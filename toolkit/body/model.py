@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from toolkit.body.formats import read_model_file
 from toolkit.errors import UnderclothError
+from toolkit.io_atomic import atomic_path
 
 SMPL_JOINT_NAMES = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee",
@@ -122,8 +124,6 @@ class BodyModel:
 
     def save(self, path: str | Path) -> None:
         """Write the project's compressed float32 npz format (atomically)."""
-        from toolkit.io_atomic import atomic_path
-
         jr = self.J_regressor.toarray() if sp.issparse(self.J_regressor) else self.J_regressor
         arrays = dict(
             v_template=self.v_template.astype(np.float32), f=self.f.astype(np.int32),
@@ -158,7 +158,27 @@ def resolve_model_path(name_or_path: str | Path) -> Path:
 
 def load_model(name_or_path: str | Path = "neutral") -> BodyModel:
     """Load a shipped model by name, or an SMPL .pkl, smplx-style .npz or project .npz file."""
-    from toolkit.body import formats
-
     path = resolve_model_path(name_or_path)
-    return formats.read_model_file(path)
+    fields = read_model_file(path)
+    n_joints = len(fields["parents"])
+    fields.setdefault("joint_names", (SMPL_JOINT_NAMES + tuple(
+        f"joint{j}" for j in range(len(SMPL_JOINT_NAMES), n_joints)))[:n_joints])
+    try:
+        return BodyModel(**fields, path=str(path))
+    except (TypeError, ValueError) as exc:  # arrays of a kind numpy cannot convert
+        raise UnderclothError(f"{path}: cannot read model file ({type(exc).__name__}: {exc})") from exc
+
+
+def model_summary(model: BodyModel) -> dict[str, str]:
+    """What `undercloth model info` prints: sizes, pose correctives, gender, source, licence."""
+    return {
+        "file": model.path,
+        "vertices": str(model.n_vertices),
+        "faces": str(model.f.shape[0]),
+        "joints": f"{model.n_joints} ({', '.join(model.joint_names)})",
+        "shape coefficients": str(model.n_betas),
+        "pose correctives": "yes" if model.posedirs is not None else "no",
+        "gender": model.gender,
+        "source": model.source or "unknown",
+        "licence": model.licence or "unknown (see the file's own terms)",
+    }
