@@ -12,7 +12,7 @@ keys:
   extends: {type: str, doc: name of the spec this one inherits from (see above)}
   name: {type: str, required: true, doc: display name of the dataset}
   description: {type: str}
-  layout: {type: str, enum: [buff], required: true, doc: folder layout (shared/DATA-LAYOUT.md)}
+  layout: {type: str, enum: [buff], required: true, doc: folder layout (docs/data-layout.md)}
   units: {type: str, enum: [mm, m], required: true, doc: coordinate units of scans and ground truth when dataset.json does not say}
   fps: {type: number, min: 0, required: true, doc: frames per second; a frame's time is its number / fps}
   colour: {type: bool, required: true, doc: scans carry per-vertex colour}

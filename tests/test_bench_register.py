@@ -4,7 +4,7 @@ import re
 
 import pytest
 
-from eval.bench_register import main
+from eval.bench.bm_register import main
 from toolkit.synth.generate import SynthConfig, generate
 
 pytestmark = pytest.mark.slow

@@ -5,7 +5,6 @@ import logging
 
 import numpy as np
 import pytest
-from test_scan_io import ellipsoid
 
 from toolkit.datasets import Dataset, open_sequence, split_sequence_name
 from toolkit.errors import UnderclothError
@@ -13,15 +12,15 @@ from toolkit.io_atomic import write_npz
 from toolkit.scan import write_ply
 
 
-def person_mm():
-    V, F = ellipsoid(12, 16, radii=(0.2, 0.85, 0.15))
-    return (V + [0, 0.9, 0]) * 1000.0, F
-
-
-def make_layout(root, meta=None, frames=(3, 1, 2), gt=True, subjects=("00005", "00096"),
-                names=("shortlong_tilt_twist_left", "shortshort_hips")):
+@pytest.fixture
+def make_layout(person_mesh_mm):
     """Write a small dataset: every subject has every sequence with `frames`; GT optional."""
-    V, F = person_mm()
+    return lambda root, *args, **kw: _write_layout(root, person_mesh_mm(12, 16), *args, **kw)
+
+
+def _write_layout(root, mesh, meta=None, frames=(3, 1, 2), gt=True, subjects=("00005", "00096"),
+                  names=("shortlong_tilt_twist_left", "shortshort_hips")):
+    V, F = mesh
     if meta is not None:
         root.mkdir(parents=True, exist_ok=True)
         (root / "dataset.json").write_text(json.dumps(meta))
@@ -43,7 +42,7 @@ def make_layout(root, meta=None, frames=(3, 1, 2), gt=True, subjects=("00005", "
     return V, F
 
 
-def test_listing_and_metadata(tmp_path):
+def test_listing_and_metadata(tmp_path, make_layout):
     meta = {"kind": "inria", "units": "mm", "fps": 50, "subjects": {"00005": {"gender": "female"}}}
     make_layout(tmp_path, meta)
     ds = Dataset(tmp_path)
@@ -61,7 +60,7 @@ def test_listing_and_metadata(tmp_path):
     assert seq.scan_path(2).name == "shortlong_tilt_twist_left.000002.ply"
 
 
-def test_lazy_scans_in_metres(tmp_path):
+def test_lazy_scans_in_metres(tmp_path, make_layout):
     V, F = make_layout(tmp_path, {"kind": "buff", "units": "mm"})
     seq = Dataset(tmp_path).sequences()[0]
     scan = seq.load_scan(2)
@@ -74,7 +73,7 @@ def test_lazy_scans_in_metres(tmp_path):
         seq.load_scan(7)
 
 
-def test_ground_truth(tmp_path):
+def test_ground_truth(tmp_path, make_layout):
     V, F = make_layout(tmp_path, {"kind": "buff", "units": "mm"})
     ds = Dataset(tmp_path)
     seq = ds.sequence("00005", "shortshort_hips")
@@ -90,7 +89,7 @@ def test_ground_truth(tmp_path):
     assert np.allclose(Vm, V * 0.97 / 1000)
 
 
-def test_real_buff_without_metadata_or_ground_truth(tmp_path, caplog):
+def test_real_buff_without_metadata_or_ground_truth(tmp_path, caplog, make_layout):
     V, _ = make_layout(tmp_path, None, gt=False, subjects=("00032",))
     with caplog.at_level(logging.INFO):
         ds = Dataset(tmp_path)
@@ -104,7 +103,7 @@ def test_real_buff_without_metadata_or_ground_truth(tmp_path, caplog):
     assert np.allclose(seq.load_scan(1).points, (V + 1) / 1000)
 
 
-def test_explicit_units_override(tmp_path):
+def test_explicit_units_override(tmp_path, make_layout):
     make_layout(tmp_path, {"units": "mm"}, gt=False, subjects=("a",), names=("minimal_walk",))
     ds = Dataset(tmp_path, units="mm", kind="synthetic_inria", fps=30)
     assert ds.kind == "synthetic_inria" and ds.fps == 30
@@ -112,7 +111,7 @@ def test_explicit_units_override(tmp_path):
     assert (seq.garment, seq.action) == ("minimal", "walk")
 
 
-def test_single_sequence_folder(tmp_path):
+def test_single_sequence_folder(tmp_path, make_layout):
     make_layout(tmp_path, {"kind": "inria", "units": "mm", "fps": 30})
     folder = tmp_path / "sequences" / "00096" / "shortshort_hips"
     ds = Dataset(folder)
@@ -122,8 +121,8 @@ def test_single_sequence_folder(tmp_path):
     assert seq.subject == "00096" and seq.fps == 30 and seq.gt_labels(1) is not None
 
 
-def test_standalone_sequence_folder(tmp_path):
-    V, F = person_mm()
+def test_standalone_sequence_folder(tmp_path, person_mesh_mm):
+    V, F = person_mesh_mm(12, 16)
     folder = tmp_path / "capture" / "shortlong_dance"
     for f in (10, 12):
         write_ply(folder / f"shortlong_dance.{f:06d}.ply", V, F)
@@ -132,7 +131,7 @@ def test_standalone_sequence_folder(tmp_path):
     assert seq.gt_body(10) is None and seq.markers() is None
 
 
-def test_frames_every(tmp_path):
+def test_frames_every(tmp_path, make_layout):
     make_layout(tmp_path, {"units": "mm", "fps": 60}, frames=range(5, 65), gt=False, subjects=("s",),
                 names=("a_b",))
     seq = Dataset(tmp_path).sequences()[0]
@@ -171,14 +170,14 @@ def test_bad_layouts(tmp_path):
     ({"subjects": {"a": {"gender": "x"}}}, "subjects.a.gender"),
     ({"subjects": ["a"]}, "key 'subjects'"),
 ])
-def test_bad_dataset_json(tmp_path, meta, message):
+def test_bad_dataset_json(tmp_path, meta, message, make_layout):
     make_layout(tmp_path, meta, gt=False, subjects=("a",), names=("a_b",))
     with pytest.raises(UnderclothError, match=message) as err:
         Dataset(tmp_path)
     assert "dataset.json" in str(err.value)
 
 
-def test_broken_files_name_the_file(tmp_path):
+def test_broken_files_name_the_file(tmp_path, make_layout):
     make_layout(tmp_path, {"kind": "buff", "units": "mm"}, subjects=("a",), names=("a_b",))
     seq = Dataset(tmp_path).sequences()[0]
     g = tmp_path / "ground_truth" / "a" / "a_b"
@@ -199,8 +198,8 @@ def test_broken_files_name_the_file(tmp_path):
         Dataset(tmp_path)
 
 
-def test_duplicate_frame_files(tmp_path):
-    V, F = person_mm()
+def test_duplicate_frame_files(tmp_path, person_mesh_mm):
+    V, F = person_mesh_mm(12, 16)
     folder = tmp_path / "x" / "a_b"
     write_ply(folder / "a_b.000001.ply", V, F)
     write_ply(folder / "a_b.000001.obj", V, F)

@@ -9,42 +9,11 @@ import pytest
 
 from eval.buff import buff_table, evaluate_buff, table_csv, table_markdown
 from eval.layout import discover_methods, frame_name, parse_results_arg, select_methods
-from test_eval_metrics import sphere
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import vertex_normals
 from toolkit.scan import write_ply
 
-SUBJECTS = ("00096", "00005")
-SEQS = ("shortlong_hips", "shortshort_hips", "shortlong_tilt_twist_left")
-FRAMES = (3, 4, 5)
-
-
-def frame_offset(frame):
-    """Where the sphere 'body' is in a frame (metres)."""
-    return np.array([0.01 * frame, 1.0, -0.02 * frame])
-
-
-def write_layout(tmp_path, offsets_mm=None, units="mm"):
-    """GT spheres per frame; methods = GT pushed out along normals by offsets_mm[method] (None = no folder)."""
-    offsets_mm = offsets_mm or {"detailed": 2.0, "naive": 5.0}
-    scale = 1000.0 if units == "mm" else 1.0
-    V, F = sphere(0.1, 30)
-    N = vertex_normals(V, F)
-    root, out = tmp_path / "data", tmp_path / "out"
-    root.mkdir(parents=True)
-    (root / "dataset.json").write_text(json.dumps({"kind": "buff", "units": units, "fps": 60,
-                                                   "subjects": {s: {"gender": "female"} for s in SUBJECTS}}))
-    for s in SUBJECTS:
-        for q in SEQS:
-            for f in FRAMES:
-                gt = V + frame_offset(f)
-                write_ply(root / "ground_truth" / s / q / frame_name(q, f), gt * scale, F)
-                write_ply(root / "sequences" / s / q / frame_name(q, f), gt * scale, F)
-                for m, off in offsets_mm.items():
-                    write_ply(out / s / q / m / frame_name(q, f), (gt + off * 1e-3 * N) * scale, F)
-                write_ply(out / s / q / "registration" / frame_name(q, f), gt * scale, F)
-    return root, out
 
 
 def test_results_arg():
@@ -52,8 +21,8 @@ def test_results_arg():
     assert parse_results_arg("/tmp/a=b") == (None, parse_results_arg("/tmp/a=b")[1])
 
 
-def test_discover_select_and_order(tmp_path):
-    _, out = write_layout(tmp_path, {"detailed": 2.0, "naive": 5.0, "mine": 1.0})
+def test_discover_select_and_order(tmp_path, buff_layout):
+    _, out = buff_layout.write(tmp_path, {"detailed": 2.0, "naive": 5.0, "mine": 1.0})
     names = [m.name for m in discover_methods(out)]
     assert names == ["naive", "mine", "detailed"]
     labelled = discover_methods(out, "allcloth")
@@ -67,11 +36,11 @@ def test_discover_select_and_order(tmp_path):
         discover_methods(tmp_path / "missing")
 
 
-def test_table_shows_the_offsets(tmp_path):
-    root, out = write_layout(tmp_path)
+def test_table_shows_the_offsets(tmp_path, buff_layout):
+    root, out = buff_layout.write(tmp_path)
     res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
-    assert len(res.sequences) == len(SUBJECTS) * len(SEQS) * 2
-    table = buff_table(res, subjects=list(SUBJECTS), garments=["shortlong", "shortshort"],
+    assert len(res.sequences) == len(buff_layout.subjects) * len(buff_layout.seqs) * 2
+    table = buff_table(res, subjects=list(buff_layout.subjects), garments=["shortlong", "shortshort"],
                        actions=["tilt_twist_left", "hips"])
     assert list(table.blocks) == ["tilt_twist_left", "hips"]
     assert table.columns[:2] == [("shortlong", "00096"), ("shortlong", "00005")]
@@ -90,49 +59,49 @@ def test_table_shows_the_offsets(tmp_path):
         pytest.approx(5.0, abs=0.02)
 
 
-def test_metre_units_give_the_same_numbers(tmp_path):
-    root, out = write_layout(tmp_path, {"detailed": 3.0}, units="m")
+def test_metre_units_give_the_same_numbers(tmp_path, buff_layout):
+    root, out = buff_layout.write(tmp_path, {"detailed": 3.0}, units="m")
     res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
     assert res.sequences[0].mean() == pytest.approx(3.0, abs=0.01)
     assert res.sequences[0].mean("symmetric") == pytest.approx(3.0, abs=0.01)
 
 
-def test_missing_frames_and_sequences_without_ground_truth_are_reported(tmp_path):
-    root, out = write_layout(tmp_path, {"detailed": 2.0})
-    (out / SUBJECTS[0] / SEQS[0] / "detailed" / frame_name(SEQS[0], FRAMES[1])).unlink()
+def test_missing_frames_and_sequences_without_ground_truth_are_reported(tmp_path, sphere, buff_layout):
+    root, out = buff_layout.write(tmp_path, {"detailed": 2.0})
+    (out / buff_layout.subjects[0] / buff_layout.seqs[0] / "detailed" / frame_name(buff_layout.seqs[0], buff_layout.frames[1])).unlink()
     V, F = sphere(0.1, 10)
     write_ply(out / "00777" / "shortlong_hips" / "detailed" / frame_name("shortlong_hips", 1), V * 1000, F)
     res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
-    rec = next(r for r in res.sequences if (r.subject, r.seq) == (SUBJECTS[0], SEQS[0]))
-    assert rec.missing == [FRAMES[1]]
+    rec = next(r for r in res.sequences if (r.subject, r.seq) == (buff_layout.subjects[0], buff_layout.seqs[0]))
+    assert rec.missing == [buff_layout.frames[1]]
     assert np.isnan(rec.frame_values()[1]) and rec.mean() == pytest.approx(2.0, abs=0.01)
     assert res.no_ground_truth == [("00777", "shortlong_hips")]
     d = rec.as_dict()
-    assert d["missing_frames"] == [FRAMES[1]] and d["per_frame"][1] is None
+    assert d["missing_frames"] == [buff_layout.frames[1]] and d["per_frame"][1] is None
 
 
-def test_unposed_errors_from_vertex_transforms_against_the_minimal_body(tmp_path):
-    root, out = write_layout(tmp_path, {"detailed": 2.0})
-    folder = out / SUBJECTS[0] / SEQS[0] / "detailed"
+def test_unposed_errors_from_vertex_transforms_against_the_minimal_body(tmp_path, sphere, buff_layout):
+    root, out = buff_layout.write(tmp_path, {"detailed": 2.0})
+    folder = out / buff_layout.subjects[0] / buff_layout.seqs[0] / "detailed"
     V, F = sphere(0.1, 30)
     n = len(V)
-    write_ply(root / "ground_truth" / SUBJECTS[0] / f"{SUBJECTS[0]}_minimal.ply", V * 1000, F)
-    for f in FRAMES:
+    write_ply(root / "ground_truth" / buff_layout.subjects[0] / f"{buff_layout.subjects[0]}_minimal.ply", V * 1000, F)
+    for f in buff_layout.frames:
         T = np.zeros((n, 3, 4))
         T[:, :, :3] = np.eye(3)
-        T[:, :, 3] = frame_offset(f)
-        np.savez(folder / frame_name(SEQS[0], f, "npz"), vertex_transforms=T)
+        T[:, :, 3] = buff_layout.frame_offset(f)
+        np.savez(folder / frame_name(buff_layout.seqs[0], f, "npz"), vertex_transforms=T)
     res = evaluate_buff(Dataset(root), discover_methods(out), progress=False)
-    rec = next(r for r in res.sequences if (r.subject, r.seq) == (SUBJECTS[0], SEQS[0]))
+    rec = next(r for r in res.sequences if (r.subject, r.seq) == (buff_layout.subjects[0], buff_layout.seqs[0]))
     assert rec.mean(unposed=True) == pytest.approx(2.0, abs=0.01)
-    other = next(r for r in res.sequences if (r.subject, r.seq) != (SUBJECTS[0], SEQS[0]))
+    other = next(r for r in res.sequences if (r.subject, r.seq) != (buff_layout.subjects[0], buff_layout.seqs[0]))
     assert all(u is None for u in other.unposed)
 
 
-def test_body_without_faces_is_a_clear_error(tmp_path):
-    root, out = write_layout(tmp_path, {"detailed": 2.0})
+def test_body_without_faces_is_a_clear_error(tmp_path, sphere, buff_layout):
+    root, out = buff_layout.write(tmp_path, {"detailed": 2.0})
     V, _ = sphere(0.1, 30)
-    write_ply(out / SUBJECTS[0] / SEQS[0] / "detailed" / frame_name(SEQS[0], FRAMES[0]), V * 1000)
+    write_ply(out / buff_layout.subjects[0] / buff_layout.seqs[0] / "detailed" / frame_name(buff_layout.seqs[0], buff_layout.frames[0]), V * 1000)
     with pytest.raises(UnderclothError, match="faces"):
         evaluate_buff(Dataset(root), discover_methods(out), progress=False)
 

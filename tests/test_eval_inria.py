@@ -7,25 +7,11 @@ import pytest
 
 from eval.inria import correspondence_frames, cumulative_curve, evaluate_inria, landmark_errors
 from eval.layout import discover_methods, frame_name
-from test_eval_metrics import toy_model
 from toolkit.body.lbs import pose_body
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import vertex_normals
 from toolkit.scan import write_ply
-
-MARKER_VERTS = np.array([5, 100, 333, 600, 777])
-
-
-def posed_sequence(model, n_frames):
-    """Bodies (K, N, 3) bending over time and markers (K, L, 3) 10 mm out along the normals of MARKER_VERTS."""
-    bodies, markers = [], []
-    for k in range(n_frames):
-        V = pose_body(model, np.array([[0, 0.05 * k, 0], [0.04 * k, 0, 0]]), np.array([0.0, 0.9, 0.01 * k])).vertices
-        bodies.append(V)
-        markers.append(V[MARKER_VERTS] + 0.01 * vertex_normals(V, model.f)[MARKER_VERTS])
-    return np.array(bodies), np.array(markers)
-
 
 def test_correspondence_frames_spread_over_usable_frames():
     usable = np.ones(30, bool)
@@ -35,7 +21,7 @@ def test_correspondence_frames_spread_over_usable_frames():
     assert list(correspondence_frames(usable[:7], 10)) == [4, 5, 6]
 
 
-def test_markers_off_the_surface_give_their_offset():
+def test_markers_off_the_surface_give_their_offset(toy_model, posed_sequence):
     model = toy_model()
     bodies, markers = posed_sequence(model, 12)
     err, sets = landmark_errors(bodies, markers, n_sets=10)
@@ -43,7 +29,7 @@ def test_markers_off_the_surface_give_their_offset():
     np.testing.assert_allclose(err, 0.01, atol=1e-9)
 
 
-def test_unseen_markers_and_missing_bodies_are_nan():
+def test_unseen_markers_and_missing_bodies_are_nan(toy_model, posed_sequence):
     model = toy_model()
     bodies, markers = posed_sequence(model, 8)
     markers[2, 1] = np.nan
@@ -54,7 +40,7 @@ def test_unseen_markers_and_missing_bodies_are_nan():
     assert np.isfinite(err[2, 0]) and np.isfinite(err[[0, 1, 3, 4, 6, 7]]).all()
 
 
-def test_averaging_over_sets_reduces_one_bad_correspondence():
+def test_averaging_over_sets_reduces_one_bad_correspondence(toy_model, posed_sequence):
     """A marker that sits over a different vertex in one frame only is mismatched in one of the sets."""
     model = toy_model()
     bodies, markers = posed_sequence(model, 10)
@@ -73,23 +59,7 @@ def test_cumulative_curve_known_shares():
     assert np.all(np.diff(share) >= 0)
 
 
-def write_inria(tmp_path, n_frames=12):
-    """An INRIA-like layout in mm: scans, markers.npz, a `detailed` method equal to the truth and a shifted `naive`."""
-    model = toy_model()
-    bodies, markers = posed_sequence(model, n_frames)
-    root, out, seq = tmp_path / "data", tmp_path / "out", "layered_knee"
-    (root / "ground_truth" / "s1" / seq).mkdir(parents=True)
-    (root / "dataset.json").write_text(json.dumps({"kind": "inria", "units": "mm", "fps": 30, "subjects": {"s1": {}}}))
-    np.savez(root / "ground_truth" / "s1" / seq / "markers.npz", positions=markers * 1000,
-             names=np.array([f"m{i}" for i in range(len(MARKER_VERTS))]))
-    for k in range(n_frames):
-        write_ply(root / "sequences" / "s1" / seq / frame_name(seq, 10 + k), bodies[k] * 1000, model.f)
-        write_ply(out / "s1" / seq / "detailed" / frame_name(seq, 10 + k), bodies[k] * 1000, model.f)
-        write_ply(out / "s1" / seq / "naive" / frame_name(seq, 10 + k), (bodies[k] + [0, 0, 0.005]) * 1000, model.f)
-    return root, out, model
-
-
-def test_evaluate_inria_layout(tmp_path):
+def test_evaluate_inria_layout(tmp_path, write_inria):
     root, out, _ = write_inria(tmp_path)
     res = {r.method: r for r in evaluate_inria(Dataset(root), discover_methods(out), n_sets=10, progress=False)}
     assert set(res) == {"naive", "detailed"}
@@ -99,7 +69,7 @@ def test_evaluate_inria_layout(tmp_path):
     assert res["naive"].as_dict()["marker_names"][0] == "m0"
 
 
-def test_topology_change_is_a_clear_error(tmp_path):
+def test_topology_change_is_a_clear_error(tmp_path, write_inria):
     root, out, model = write_inria(tmp_path)
     seq = "layered_knee"
     V = model.v_template[:-3]

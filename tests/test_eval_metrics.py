@@ -10,31 +10,7 @@ from toolkit.body.model import BodyModel
 from toolkit.geometry import vertex_normals
 
 
-def sphere(radius=0.1, resolution=30):
-    """An icosphere-like triangle mesh (N, 3), (M, 3) in metres."""
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_sphere(radius, resolution=resolution)
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.triangles, dtype=np.int64)
-
-
-def toy_model(n_around=24, n_along=41):
-    """A two-joint tube model (Y up, 1 m long, bends at y = 0), without shape or pose correctives."""
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_cylinder(radius=0.08, height=1.0, resolution=n_around, split=n_along - 1)
-    V = np.asarray(m.vertices, dtype=np.float64)[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
-    F = np.asarray(m.triangles, dtype=np.int64)[:, [0, 2, 1]]
-    w1 = 1.0 / (1.0 + np.exp(-V[:, 1] / 0.05))
-    J = np.zeros((2, len(V)))
-    bottom, mid = np.isclose(V[:, 1], -0.5), np.abs(V[:, 1]) < 1e-6
-    J[0, bottom] = 1.0 / bottom.sum()
-    J[1, mid] = 1.0 / mid.sum()
-    return BodyModel(v_template=V, f=F, shapedirs=np.zeros((len(V), 3, 1)), J_regressor=J,
-                     weights=np.column_stack([1 - w1, w1]), parents=np.array([-1, 0]), joint_names=("root", "mid"))
-
-
-def test_offset_along_normals_gives_offset():
+def test_offset_along_normals_gives_offset(sphere):
     V, F = sphere()
     e = surface_error(V, F, V + 0.002 * vertex_normals(V, F), F)
     for s in (e.forward, e.reverse, e.symmetric):
@@ -44,7 +20,7 @@ def test_offset_along_normals_gives_offset():
     assert e.forward.n == len(V)
 
 
-def test_tube_offset_along_normals_gives_offset():
+def test_tube_offset_along_normals_gives_offset(toy_model):
     """On a prism of n sides a 2 mm offset along vertex normals lies 2 cos(pi / n) to 2 mm from the other
     surface; the cap rims' normals point diagonally, so the reverse mean dips below that."""
     model = toy_model(n_around=24)
@@ -75,7 +51,7 @@ def test_body_offset_along_normals_gives_2mm():
     assert mm.forward.mean / 1000 == pytest.approx(e.forward.mean, rel=1e-4)
 
 
-def test_identical_meshes_give_zero():
+def test_identical_meshes_give_zero(sphere):
     V, F = sphere()
     e = surface_error(V, F, V.copy(), F.copy())
     assert e.forward.max == pytest.approx(0.0, abs=1e-6)
@@ -83,7 +59,7 @@ def test_identical_meshes_give_zero():
     assert e.symmetric.rms == pytest.approx(0.0, abs=1e-6)
 
 
-def test_error_is_in_mm_and_independent_of_direction_when_one_side_shrinks():
+def test_error_is_in_mm_and_independent_of_direction_when_one_side_shrinks(sphere):
     V, F = sphere(0.1)
     e = surface_error(V, F, 0.9 * V, F)
     assert e.forward.mean == pytest.approx(10.0, abs=0.1)
@@ -116,7 +92,7 @@ def test_symmetric_weighs_directions_equally():
     assert set(e.summary()) == {"forward", "reverse", "symmetric"}
 
 
-def test_unposed_error_removes_pose_error():
+def test_unposed_error_removes_pose_error(toy_model):
     model = toy_model()
     gt = pose_body(model, np.array([[0, 0, 0], [0.8, 0, 0]]))
     est = pose_body(model, np.array([[0, 0, 0], [0.5, 0, 0]]))
@@ -128,7 +104,7 @@ def test_unposed_error_removes_pose_error():
     assert unposed.reverse.max == pytest.approx(0.0, abs=1e-3)
 
 
-def test_unposed_error_keeps_shape_error():
+def test_unposed_error_keeps_shape_error(toy_model):
     model = toy_model()
     pose = np.array([[0.1, 0.2, 0], [0.7, 0, 0]])
     V0, F = model.v_template, model.f

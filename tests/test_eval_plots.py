@@ -7,7 +7,6 @@ from matplotlib.image import imread
 from eval.buff import SequenceErrors, Table
 from eval.plots import plot_frame_errors, plot_landmark_curves, plot_landmark_frames, plot_table_bars
 from eval.render import HeatPanel, colour_scale, heatmap_figure, render_panel
-from test_eval_metrics import sphere
 
 
 def summary(mean):
@@ -34,14 +33,14 @@ def test_line_and_bar_plots(tmp_path):
     assert not list(tmp_path.glob(".*part"))
 
 
-def test_colour_scale_rounds_the_95th_percentile_up():
+def test_colour_scale_rounds_the_95th_percentile_up(sphere):
     V, F = sphere(0.1, 10)
     panels = [HeatPanel("gt", V, F, None), HeatPanel("a", V, F, np.linspace(0, 10, len(V)))]
     assert colour_scale(panels) == pytest.approx(np.ceil(np.percentile(np.linspace(0, 10, len(V)), 95)))
     assert colour_scale(panels[:1]) == 1.0
 
 
-def test_heat_panels_are_coloured_by_error():
+def test_heat_panels_are_coloured_by_error(sphere):
     V, F = sphere(0.1, 20)
     grey = render_panel(HeatPanel("gt", V, F, None), 10.0, "front", 120).astype(float)
     hot = render_panel(HeatPanel("a", V, F, np.full(len(V), 10.0)), 10.0, "front", 120).astype(float)
@@ -52,7 +51,7 @@ def test_heat_panels_are_coloured_by_error():
     assert np.all(hot[body, 0] > hot[body, 2]) and np.all(cold[body, 2] > cold[body, 0])
 
 
-def test_heatmap_figure(tmp_path):
+def test_heatmap_figure(tmp_path, sphere):
     V, F = sphere(0.1, 20)
     err = np.where(V[:, 1] > 0, 8.0, 1.0)
     p = heatmap_figure([HeatPanel("ground truth", V, F, None), HeatPanel("detailed", V, F, err)],

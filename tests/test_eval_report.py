@@ -5,16 +5,14 @@ import json
 
 import pytest
 
-from test_eval_buff import FRAMES, SEQS, SUBJECTS, write_layout
-from test_eval_inria import write_inria
 from toolkit.cli import main
 
 
-def test_eval_buff_report(tmp_path, capsys):
-    root, out = write_layout(tmp_path, {"detailed": 2.0, "naive": 5.0})
-    _, allcloth = write_layout(tmp_path / "ac", {"detailed": 3.0})
-    for s in SUBJECTS:
-        (out / s / SEQS[0] / "run.json").write_text(json.dumps({"timings": {"segment": 1.5, "fit": 4.0}}))
+def test_eval_buff_report(tmp_path, capsys, buff_layout):
+    root, out = buff_layout.write(tmp_path, {"detailed": 2.0, "naive": 5.0})
+    _, allcloth = buff_layout.write(tmp_path / "ac", {"detailed": 3.0})
+    for s in buff_layout.subjects:
+        (out / s / buff_layout.seqs[0] / "run.json").write_text(json.dumps({"timings": {"segment": 1.5, "fit": 4.0}}))
     rep = tmp_path / "report"
     assert main(["eval", str(out), f"allcloth={allcloth}", "--gt", str(root), "--out", str(rep)]) == 0
     assert str(rep / "report.md") in capsys.readouterr().out
@@ -31,16 +29,16 @@ def test_eval_buff_report(tmp_path, capsys):
     assert doc["methods"] == ["naive", "allcloth/detailed", "detailed"]
     seq = next(s for s in doc["buff"]["sequences"] if s["method"] == "naive")
     assert seq["summary"]["forward"]["mean"] == pytest.approx(5.0, abs=0.02)
-    assert len(seq["per_frame"]) == len(FRAMES)
-    assert len(doc["timings"]) == len(SUBJECTS)
+    assert len(seq["per_frame"]) == len(buff_layout.frames)
+    assert len(doc["timings"]) == len(buff_layout.subjects)
     heat = list((rep / "heatmaps").glob("*.png"))
-    assert len(heat) == len(SUBJECTS) * len(SEQS)
+    assert len(heat) == len(buff_layout.subjects) * len(buff_layout.seqs)
     for image in md.split("](")[1:]:
         assert (rep / image.split(")")[0]).is_file()
 
 
-def test_eval_method_filter_and_no_heatmaps(tmp_path):
-    root, out = write_layout(tmp_path, {"detailed": 2.0, "naive": 5.0})
+def test_eval_method_filter_and_no_heatmaps(tmp_path, buff_layout):
+    root, out = buff_layout.write(tmp_path, {"detailed": 2.0, "naive": 5.0})
     rep = tmp_path / "report"
     assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--methods", "detailed",
                  "--no-heatmaps"]) == 0
@@ -50,7 +48,7 @@ def test_eval_method_filter_and_no_heatmaps(tmp_path):
     assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--methods", "nosuch"]) == 2
 
 
-def test_eval_inria_report(tmp_path):
+def test_eval_inria_report(tmp_path, write_inria):
     root, out, _ = write_inria(tmp_path)
     rep = tmp_path / "report"
     assert main(["eval", str(out), "--gt", str(root), "--out", str(rep)]) == 0

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from eval.bench_fit import surface_error, synthetic_frame
+from eval.bench.bm_fit import surface_error, synthetic_frame
 from toolkit.body.model import MODELS_DIR, load_model
 from toolkit.errors import UnderclothError
 from toolkit.fit.frame import FrameFit, default_settings, default_weights, fit_frame
@@ -59,7 +59,7 @@ def test_zero_pose_fits_shape_only(model):
     from toolkit.body.lbs import pose_body
     from toolkit.geometry import face_normals
     from toolkit.scan import Scan
-    from eval.bench_fit import sample_surface
+    from eval.bench.bm_fit import sample_surface
 
     V = pose_body(model, None, None, beta).vertices
     pts, face, _ = sample_surface(V, model.f, 5000, rng)

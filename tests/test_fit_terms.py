@@ -6,7 +6,6 @@ import pytest
 from toolkit.fit import terms as T
 from toolkit.geometry import mesh_edges
 
-from test_jacobians import random_model
 
 
 def _state(model, rng, scale=0.4):
@@ -46,7 +45,7 @@ def _fd_check(model, state, residual_fn, h=1e-6):
 
 
 @pytest.fixture
-def setup():
+def setup(random_model):
     rng = np.random.default_rng(0)
     model = random_model(n=30, n_betas=3)
     return model, _state(model, rng), rng

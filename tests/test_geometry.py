@@ -6,7 +6,6 @@ import pytest
 from toolkit.geometry import (GeodesicField, MeshQuery, PointIndex, RayScene, cast_rays, face_normals,
                               mesh_components, mesh_edges, outside_mask, vertex_normals)
 
-from test_scan_io import ellipsoid
 
 
 def closest_on_triangles(q, A, B, C):
@@ -46,7 +45,7 @@ def closest_on_triangles(q, A, B, C):
 
 
 @pytest.fixture(scope="module")
-def mesh():
+def mesh(ellipsoid):
     V, F = ellipsoid(10, 14)
     V = V + np.random.default_rng(0).normal(scale=0.005, size=V.shape)
     return V, F
@@ -152,7 +151,7 @@ def test_outside_mask(mesh):
     assert out[:len(V)].all() and not out[len(V):].any()
 
 
-def test_mesh_edges_unique_and_complete():
+def test_mesh_edges_unique_and_complete(ellipsoid):
     F = np.array([[0, 1, 2], [2, 1, 3], [3, 1, 1]])
     e = mesh_edges(F)
     assert e.tolist() == [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
@@ -176,7 +175,7 @@ def test_point_index_matches_brute_force():
     assert [set(i) for i in inside] == [set(np.flatnonzero(d_all[j] <= 0.5)) for j in range(3)]
 
 
-def test_components():
+def test_components(ellipsoid):
     V, F = ellipsoid(6, 8)
     F2 = np.vstack([F, F + len(V)])
     n, comp = mesh_components(F2, 2 * len(V) + 1)
@@ -198,7 +197,7 @@ def test_geodesic_on_plane_is_euclidean():
     assert np.abs(d - ref).mean() < 0.02
 
 
-def test_geodesic_components_and_unreferenced():
+def test_geodesic_components_and_unreferenced(ellipsoid):
     V, F = ellipsoid(8, 10)
     V2 = np.vstack([V, V + [3.0, 0, 0], [[9.0, 9, 9]]])
     F2 = np.vstack([F, F + len(V)])

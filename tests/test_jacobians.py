@@ -8,20 +8,6 @@ from toolkit.body.lbs import pose_body, rodrigues
 from toolkit.body.model import SMPL_PARENTS, BodyModel
 
 
-def random_model(n=60, n_betas=4, posedirs=True, seed=0) -> BodyModel:
-    """A small random SMPL-format model (24 joints) for derivative tests."""
-    rng = np.random.default_rng(seed)
-    V = rng.normal(size=(n, 3)) * 0.3
-    f = np.stack([np.arange(n), (np.arange(n) + 1) % n, (np.arange(n) + 2) % n], 1)
-    w = rng.random((n, 24)) ** 4
-    w /= w.sum(1, keepdims=True)
-    Jr = rng.random((24, n))
-    Jr /= Jr.sum(1, keepdims=True)
-    pd = rng.normal(size=(n, 3, 207)) * 0.01 if posedirs else None
-    return BodyModel(v_template=V, f=f, shapedirs=rng.normal(size=(n, 3, n_betas)) * 0.05, J_regressor=Jr,
-                     weights=w, parents=np.array(SMPL_PARENTS), posedirs=pd)
-
-
 def fd_globals(model, pose, trans, beta, template, moves, h=1e-6):
     """Central differences of the posed vertices over [pose | trans | beta] -> (N, 3, P)."""
     x0 = np.concatenate([pose.ravel(), trans, beta])
@@ -49,7 +35,7 @@ def rel_err(a, b):
 
 @pytest.mark.parametrize("scale", [1e-9, 1e-5, 0.3, 1.2])
 @pytest.mark.parametrize("posedirs", [True, False])
-def test_globals_match_fd(scale, posedirs):
+def test_globals_match_fd(scale, posedirs, random_model):
     rng = np.random.default_rng(int(scale * 1e9) % 1000)
     model = random_model(posedirs=posedirs)
     pose = rng.normal(size=(24, 3)) * scale
@@ -62,7 +48,7 @@ def test_globals_match_fd(scale, posedirs):
 
 
 @pytest.mark.parametrize("moves", [False, True])
-def test_template_and_beta_with_free_template(moves):
+def test_template_and_beta_with_free_template(moves, random_model):
     rng = np.random.default_rng(3)
     model = random_model()
     pose, trans, beta = rng.normal(size=(24, 3)) * 0.5, rng.normal(size=3), rng.normal(size=4)
@@ -103,7 +89,7 @@ def test_shipped_model_matches_fd():
     assert rel_err(jac.d_globals, fd_globals(model, pose, trans, beta, None, True)) < 1e-5
 
 
-def test_template_block_alone_matches_the_full_jacobian():
+def test_template_block_alone_matches_the_full_jacobian(random_model):
     rng = np.random.default_rng(4)
     model = random_model()
     pose, trans, beta = rng.normal(size=(24, 3)) * 0.5, rng.normal(size=3), rng.normal(size=4)

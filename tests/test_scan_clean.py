@@ -4,7 +4,6 @@ import logging
 
 import numpy as np
 import pytest
-from test_scan_io import ellipsoid
 
 from toolkit.errors import UnderclothError
 from toolkit.scan import Scan, clean_scan, downsample, estimate_point_normals, read_scan, write_ply
@@ -36,13 +35,8 @@ def person_cloud(n=40000, seed=0):
     return P[~inside_other], N[~inside_other]
 
 
-def person_mesh_mm():
-    V, F = ellipsoid(40, 60, radii=(0.2, 0.85, 0.15))
-    return (V + [0, 0.9, 0]) * 1000.0, F
-
-
-def test_units_inferred_and_logged(tmp_path, caplog):
-    V, F = person_mesh_mm()
+def test_units_inferred_and_logged(tmp_path, caplog, person_mesh_mm):
+    V, F = person_mesh_mm(40, 60)
     write_ply(tmp_path / "mm.ply", V, F)
     write_ply(tmp_path / "m.ply", V / 1000, F)
     with caplog.at_level(logging.INFO, logger="toolkit.scan.io"):
@@ -53,7 +47,7 @@ def test_units_inferred_and_logged(tmp_path, caplog):
 
 
 @pytest.mark.parametrize("scale", [1e-5, 0.1, 10.0, 1e5])
-def test_implausible_size_is_an_error(tmp_path, scale):
+def test_implausible_size_is_an_error(tmp_path, scale, ellipsoid):
     V, F = ellipsoid()
     path = tmp_path / "odd.ply"
     write_ply(path, V * scale, F)
@@ -62,8 +56,8 @@ def test_implausible_size_is_an_error(tmp_path, scale):
     assert str(path) in str(err.value)
 
 
-def test_explicit_wrong_units_is_an_error(tmp_path):
-    V, F = person_mesh_mm()
+def test_explicit_wrong_units_is_an_error(tmp_path, person_mesh_mm):
+    V, F = person_mesh_mm(40, 60)
     path = tmp_path / "p.ply"
     write_ply(path, V, F)
     with pytest.raises(UnderclothError, match="fits units 'mm'"):
@@ -79,8 +73,8 @@ def test_all_nan_scan_is_an_error(tmp_path):
         read_scan(path)
 
 
-def test_mesh_normals_outward_even_with_inverted_winding(tmp_path):
-    V, F = person_mesh_mm()
+def test_mesh_normals_outward_even_with_inverted_winding(tmp_path, person_mesh_mm):
+    V, F = person_mesh_mm(40, 60)
     for faces in (F, F[:, ::-1]):
         write_ply(tmp_path / "w.ply", V, faces)
         s = read_scan(tmp_path / "w.ply")
@@ -88,8 +82,8 @@ def test_mesh_normals_outward_even_with_inverted_winding(tmp_path):
         assert (np.einsum("ij,ij->i", s.normals, s.points - centre) > 0).all()
 
 
-def test_open_fragment_normals_face_away_from_body(tmp_path):
-    V, F = person_mesh_mm()
+def test_open_fragment_normals_face_away_from_body(tmp_path, person_mesh_mm):
+    V, F = person_mesh_mm(40, 60)
     y, z = np.meshgrid(np.linspace(850, 950, 6), np.linspace(-50, 50, 6), indexing="ij")
     patch = np.column_stack([np.full(36, 450.0), y.ravel(), z.ravel()])
     idx = np.arange(36).reshape(6, 6)
@@ -102,10 +96,10 @@ def test_open_fragment_normals_face_away_from_body(tmp_path):
         assert (np.einsum("ij,ij->i", s.normals[:len(V)], s.points[:len(V)] - [0, 0.9, 0]) > 0).all()
 
 
-def test_file_normals_used_and_oriented(tmp_path):
+def test_file_normals_used_and_oriented(tmp_path, person_mesh_mm):
     from toolkit.geometry import vertex_normals
 
-    V, F = person_mesh_mm()
+    V, F = person_mesh_mm(40, 60)
     rng = np.random.default_rng(0)
     n = vertex_normals(V, F) + rng.normal(scale=0.2, size=V.shape)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -132,7 +126,7 @@ def _scan_from_mesh(V, F, **kw):
     return Scan(points=V, faces=F, normals=vertex_normals(V, F), path="test.ply", **kw)
 
 
-def test_clean_counts_each_problem():
+def test_clean_counts_each_problem(ellipsoid):
     V, F = ellipsoid(30, 40)
     V = V + [0, 0.9, 0]
     n = len(V)
@@ -178,8 +172,8 @@ def test_clean_leaves_nothing_is_an_error():
         clean_scan(scan)
 
 
-def test_source_index_follows_labels(tmp_path):
-    V, F = person_mesh_mm()
+def test_source_index_follows_labels(tmp_path, person_mesh_mm):
+    V, F = person_mesh_mm(40, 60)
     labels = np.arange(len(V)) % 4
     V = V.copy()
     V[7] = np.nan

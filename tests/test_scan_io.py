@@ -7,31 +7,14 @@ from toolkit.errors import UnderclothError
 from toolkit.scan import read_mesh, read_obj, read_ply, read_scan, write_obj, write_ply
 
 
-def ellipsoid(n_lat=30, n_lon=40, radii=(0.2, 0.85, 0.15)):
-    """A closed ellipsoid mesh (person-sized, metres) with outward winding."""
-    lat = np.linspace(0, np.pi, n_lat + 1)[1:-1]
-    lon = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
-    la, lo = np.meshgrid(lat, lon, indexing="ij")
-    ring = np.stack([np.sin(la) * np.cos(lo), np.cos(la), np.sin(la) * np.sin(lo)], -1).reshape(-1, 3)
-    V = np.vstack([[0, 1, 0], ring, [0, -1, 0]]) * radii
-    idx = 1 + np.arange((n_lat - 1) * n_lon).reshape(n_lat - 1, n_lon)
-    nxt = np.roll(idx, -1, axis=1)
-    top = np.column_stack([np.zeros(n_lon, int), nxt[0], idx[0]])
-    quads_a = np.stack([idx[:-1], nxt[:-1], nxt[1:]], -1).reshape(-1, 3)
-    quads_b = np.stack([idx[:-1], nxt[1:], idx[1:]], -1).reshape(-1, 3)
-    bottom = np.column_stack([np.full(n_lon, len(V) - 1), idx[-1], nxt[-1]])
-    F = np.vstack([top, quads_a, quads_b, bottom])
-    return V, F
-
-
-def test_ellipsoid_fixture_is_outward():
+def test_ellipsoid_fixture_is_outward(ellipsoid):
     V, F = ellipsoid()
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     assert (np.einsum("ij,ij->i", n, V[F].mean(axis=1)) > 0).all()
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_ply_roundtrip_mesh_colours_normals(tmp_path, binary):
+def test_ply_roundtrip_mesh_colours_normals(tmp_path, binary, ellipsoid):
     V, F = ellipsoid()
     rng = np.random.default_rng(0)
     C = rng.integers(0, 256, size=(len(V), 3)).astype(np.uint8)
@@ -49,7 +32,7 @@ def test_ply_roundtrip_mesh_colours_normals(tmp_path, binary):
     assert scan.units == "mm" and scan.path == str(path)
 
 
-def test_write_ply_float32_and_float_colours(tmp_path):
+def test_write_ply_float32_and_float_colours(tmp_path, ellipsoid):
     V, F = ellipsoid()
     path = tmp_path / "f.ply"
     write_ply(path, V.astype(np.float32), F, colors=np.full((len(V), 3), 0.5))
@@ -60,7 +43,7 @@ def test_write_ply_float32_and_float_colours(tmp_path):
     assert (ply.vertex["red"] == 128).all()
 
 
-def test_big_endian_and_int_counts(tmp_path):
+def test_big_endian_and_int_counts(tmp_path, ellipsoid):
     V, F = ellipsoid()
     header = ("ply\nformat binary_big_endian 1.0\ncomment hand made\nelement vertex %d\n"
               "property double x\nproperty double y\nproperty double z\n"
@@ -108,7 +91,7 @@ def test_two_index_faces_are_dropped(tmp_path):
     assert F.shape == (0, 3)
 
 
-def test_extra_element_after_faces(tmp_path):
+def test_extra_element_after_faces(tmp_path, ellipsoid):
     V, F = ellipsoid(6, 8)
     path = tmp_path / "e.ply"
     write_ply(path, V, F)
@@ -119,7 +102,7 @@ def test_extra_element_after_faces(tmp_path):
     assert np.array_equal(Fr, F) and np.allclose(Vr, V)
 
 
-def test_point_cloud_ply(tmp_path):
+def test_point_cloud_ply(tmp_path, ellipsoid):
     V, _ = ellipsoid()
     path = tmp_path / "pc.ply"
     write_ply(path, V)
@@ -131,7 +114,7 @@ def test_point_cloud_ply(tmp_path):
     assert F2.shape == (0, 3) and np.allclose(V2, V)
 
 
-def test_obj_keeps_vertex_order(tmp_path):
+def test_obj_keeps_vertex_order(tmp_path, ellipsoid):
     V, F = ellipsoid(8, 10)
     perm = np.random.default_rng(1).permutation(len(V))
     Vp = V[perm]
@@ -187,7 +170,7 @@ def test_bad_ply_files_name_the_file(tmp_path, content, message):
     assert str(path) in str(err.value)
 
 
-def test_truncated_binary_ply(tmp_path):
+def test_truncated_binary_ply(tmp_path, ellipsoid):
     V, F = ellipsoid()
     path = tmp_path / "t.ply"
     write_ply(path, V, F)
@@ -221,7 +204,7 @@ def test_bad_obj_and_paths(tmp_path):
         read_scan(tmp_path / "x.stl")
 
 
-def test_ascii_crlf_line_endings(tmp_path):
+def test_ascii_crlf_line_endings(tmp_path, ellipsoid):
     V, F = ellipsoid(5, 6)
     path = tmp_path / "a.ply"
     write_ply(path, V, F, binary=False)
@@ -231,7 +214,7 @@ def test_ascii_crlf_line_endings(tmp_path):
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_any_truncation_is_a_clear_error(tmp_path, binary):
+def test_any_truncation_is_a_clear_error(tmp_path, binary, ellipsoid):
     V, F = ellipsoid(4, 5)
     path = tmp_path / "cut.ply"
     write_ply(path, V, F, colors=np.zeros((len(V), 3)), binary=binary)

@@ -99,7 +99,7 @@ def _run_segment(args) -> int:
 def _add_fit(sub):
     p = sub.add_parser("fit", help="fit the naked body under clothing for every frame of a sequence or dataset")
     p.add_argument("path", help="a dataset root (with sequences/) or one sequence folder")
-    p.add_argument("--out", required=True, help="results folder (results layout of DATA-LAYOUT.md)")
+    p.add_argument("--out", required=True, help="results folder (the results layout of docs/data-layout.md)")
     p.add_argument("--subject", help="only this subject")
     p.add_argument("--sequence", help="only this <garment>_<action> sequence")
     p.add_argument("--frames", help="a:b:step over the sequence's frame list (python slice), e.g. 0:60:3")
@@ -152,7 +152,7 @@ def _add_demo(sub):
 
 
 def _run_demo(args) -> int:
-    from eval.demo import run_demo
+    from toolkit.apps.demo import run_demo
 
     run_demo(args.out, seconds=args.seconds, frames=args.frames, resolution=args.resolution,
              workers=args.workers)
@@ -221,7 +221,7 @@ def _add_benchmark(sub):
 
 
 def _run_benchmark(args) -> int:
-    from eval.benchmark import run_benchmark
+    from toolkit.apps.benchmark import run_benchmark
 
     run_benchmark(args.out, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
                   resolution=args.resolution)

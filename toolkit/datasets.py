@@ -1,4 +1,4 @@
-"""Datasets in the project's layout (shared/DATA-LAYOUT.md): subjects, sequences, frames, lazy scans,
+"""Datasets in the project's layout (docs/data-layout.md): subjects, sequences, frames, lazy scans,
 fps/units/kind, and ground truth when present.
 
     <root>/dataset.json                                   (optional for real BUFF)

@@ -122,7 +122,7 @@ class PointIndex:
     k-nearest queries use Open3D's NearestNeighborSearch on float32
     coordinates relative to the centre (distances good to ~1e-7 of the
     coordinates; measured faster than scipy's cKDTree for queries away from
-    the points, as fast near them, see eval.bench_geometry); radius queries use
+    the points, as fast near them, see eval.bench.bm_geometry); radius queries use
     a cKDTree built on first use.
     """
 

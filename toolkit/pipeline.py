@@ -1,7 +1,7 @@
 """Fit one sequence: registration, segmentation, fusion scan, fusion mesh, detail refinement.
 
 Every stage writes its results under `<out>/<subject>/<garment>_<action>/` in
-the results layout (DATA-LAYOUT.md) through atomic writes, and skips what is
+the results layout (docs/data-layout.md) through atomic writes, and skips what is
 already there unless `force`; frames are independent tasks (registration in
 chunks of consecutive frames, so each warm-starts from the previous one) that
 run here, in a process pool, or on a Dask cluster.

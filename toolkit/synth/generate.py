@@ -1,4 +1,4 @@
-"""Write a synthetic dataset in the project's layout (see DATA-LAYOUT.md) with exact ground truth."""
+"""Write a synthetic dataset in the project's layout (docs/data-layout.md) with exact ground truth."""
 
 from __future__ import annotations
 

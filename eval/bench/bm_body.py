@@ -1,6 +1,6 @@
 """Benchmark of the body model: LBS forward and the full analytic Jacobian (medians, ms).
 
-    python -m eval.bench_body [--model neutral] [--repeats 30]
+    python -m eval.bench.bm_body [--model neutral] [--repeats 30]
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Benchmark of stage 1, the registration, as `undercloth fit` runs it (seconds, mm).
 
-    python -m eval.bench_register [--data DIR] [--sequence S] [--frames 0:60:3] [--workers 2] [--spec YAML]
+    python -m eval.bench.bm_register [--data DIR] [--sequence S] [--frames 0:60:3] [--workers 2] [--spec YAML]
         [--profile out.html]
 
 On a synthetic BUFF-like sequence (generated into `--data` when it holds no
@@ -39,7 +39,7 @@ def ensure_data(root: Path, seconds: float = 1.0) -> Path:
 
 def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[dict]:
     """Fit frames (list of frame numbers) in order, warm-started: per frame wall, CPU and scan-to-fit (mm)."""
-    from eval.bench_fit import surface_error
+    from eval.bench.bm_fit import surface_error
     from toolkit.fit.frame import fit_frame
 
     rows, prev = [], None
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"throughput: registration stage {wall:.1f} s for {len(frames)} frames with {args.workers} workers "
           f"= {wall / len(frames):.2f} s per frame")
     if profiler is not None:
-        from eval.bench_fit import write_profile
+        from eval.bench.bm_fit import write_profile
 
         write_profile(profiler, args.profile)
     return 0

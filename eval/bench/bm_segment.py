@@ -1,6 +1,6 @@
 """Benchmark of skin/garment segmentation on a synthetic dataset: label accuracy, per-class IoU, MRF time (medians).
 
-    python -m eval.bench_segment --data <synthetic root> [--fits <results root>] [--frames 5]
+    python -m eval.bench.bm_segment --data <synthetic root> [--fits <results root>] [--frames 5]
 
 Per sequence: the appearance model is fitted on the first frame, then every
 frame (up to --frames) is segmented with and without the semantic prior and

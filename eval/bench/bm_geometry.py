@@ -1,6 +1,6 @@
 """Benchmark of the geometry queries and scan I/O (medians, ms).
 
-    python -m eval.bench_geometry [--repeats 7] [--model neutral]
+    python -m eval.bench.bm_geometry [--repeats 7] [--model neutral]
 
 Closest points: 100k queries within 5 cm of the ~7k-vertex body mesh, and the
 body vertices against a ~100k-vertex scan mesh. KD-trees over the 100k scan

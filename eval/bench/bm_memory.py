@@ -1,6 +1,6 @@
 """Benchmark of a fit's peak memory as the number of frames grows (it should stay flat).
 
-    python -m eval.bench_memory [--data ROOT] [--frames 10 100] [--resolution 100000] [--workers 1]
+    python -m eval.bench.bm_memory [--data ROOT] [--frames 10 100] [--resolution 100000] [--workers 1]
 
 Runs `undercloth fit ROOT --frames 0:N` in a fresh process for each N on the
 first sequence of ROOT (without --data, a synthetic BUFF-like sequence of
@@ -85,7 +85,7 @@ def synthetic_sequence(root: Path, frames: int, resolution: int) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m eval.bench_memory", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m eval.bench.bm_memory", description=__doc__.split("\n\n")[0])
     p.add_argument("--data", help="dataset root (default: generate one under --out)")
     p.add_argument("--out", default="out/bench_memory", help="folder for the generated data and the fits")
     p.add_argument("--frames", type=int, nargs="+", default=[10, 100], help="frame counts to fit (default 10 100)")

@@ -1,7 +1,7 @@
 """Benchmark of the synthetic generator: time to write one 2-second 60 fps sequence of ~100k-vertex
 scans (scans, ground-truth bodies, labels), whole command and per frame, wall and CPU time.
 
-    python -m eval.bench_synth [--kind buff] [--garment shortlong] [--action hips] [--seconds 2]
+    python -m eval.bench.bm_synth [--kind buff] [--garment shortlong] [--action hips] [--seconds 2]
                                [--resolution 100000] [--workers N] [--repeats 1] [--out DIR]
 """
 

@@ -1,6 +1,6 @@
 """Benchmark and accuracy check of the single-frame fit on synthetic frames (medians, mm, seconds).
 
-    python -m eval.bench_fit [--model neutral] [--frames 5] [--points 100000] [--cases naked,register,clothed]
+    python -m eval.bench.bm_fit [--model neutral] [--frames 5] [--points 100000] [--cases naked,register,clothed]
         [--spec buff|YAML] [--profile out.html]
 
 Frames are made from the model itself: a random shape and pose, the posed body
