@@ -1,5 +1,8 @@
 # INRIA: Yang et al., ECCV 2016: wide and layered clothing, no texture, mocap markers (not shipped).
-# Every scan point is cloth (no colour to segment), so l_skin = 0; l_fit = 1 for wide clothing.
+# No colour: the registration labels every scan point cloth (the paper's l_skin = 0), so the body stays
+# inside wide clothing; skin is then found from geometry and time (toolkit.segment.geometric: where the
+# scan hugs the registered body in most frames and does not slide), and E_skin (l_skin = 100, as for
+# BUFF) acts on it in fusion and refinement. l_fit = 1 for wide clothing.
 extends: buff
 name: INRIA
 description: untextured scan sequences in wide and layered clothing with mocap markers
@@ -13,7 +16,9 @@ garments:
 actions: [walk, spin, knee]
 # joints: the given landmarks (init_joints.npz) initialise every frame's pose and a landmark term holds
 # it (weighted like E_outside; without it the cloth terms alone let the legs wander into a skirt).
-weights: {skin: 0, outside: 100, fit: 1, cpl: 1, prior: 0.1, joints: 100}
+weights: {skin: 100, outside: 100, fit: 1, cpl: 1, prior: 0.1, joints: 100}
+# the registration had no skin to align head, hands and feet by: the refinement moves the pose as well
+refine: {skin_factor: 10, free_pose: true}
 initialisation: {landmarks: true}
 eval:
   metric: landmark_to_body

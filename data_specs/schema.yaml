@@ -3,7 +3,8 @@
 # A rule has a `type`: str, number (int or float), int, bool, list (of `items`), dict (fixed `keys`,
 # anything else is an error) or map (free keys, each value checked against `values`).
 # Options: `required: true`, `nullable: true` (null allowed), `enum: [...]`, `min:` (numbers),
-# `key_type: int` (maps whose keys are integers; keys are strings otherwise), `doc:` (what it means).
+# `key_type: int` (maps whose keys are integers; keys are strings otherwise), `doc:` (what it means),
+# `default:` (the value a loaded spec gets when it leaves the key out, inside a dict it has).
 # `extends: <kind>` inherits another spec: dict values merge key by key, every other value (maps
 # included) is replaced as a whole. Required keys are checked after `extends:` is resolved.
 # Adding a key: add it to the spec files that use it and a rule for it here.
@@ -63,6 +64,7 @@ keys:
     doc: per-frame detail refinement
     keys:
       skin_factor: {type: number, min: 0, required: true, doc: l_skin multiplier}
+      free_pose: {type: bool, default: false, doc: the refinement also moves pose and translation from the registration's (untextured scans, whose registration had no skin to align to)}
   solver:
     type: dict
     doc: single-frame fit settings (toolkit.fit.frame), lengths in metres
@@ -81,6 +83,7 @@ keys:
       cpl_vertex: {type: number, min: 0, required: true, doc: weight of the vertex part of E_cpl relative to its edge part}
       cpl_part_factor: {type: map, values: {type: number, min: 0}, required: true, doc: E_cpl multiplier per semantic body part}
       pose_prior_sigma: {type: map, values: {type: number, min: 0}, required: true, doc: pose prior std (rad), key default or a joint name}
+      pose_prior_axis_sigma: {type: map, values: {type: list, items: {type: number, min: 0}}, default: {}, doc: "per joint name, the pose prior std (rad) of each axis-angle component (x, y, z in the rest frame: x left-right, y up, z forward), e.g. a near-hinge knee [0.3, 0.05, 0.05]"}
       iterations_flip: {type: int, min: 0, required: true, doc: first-depth-stage iterations per front/back candidate}
       iterations_joints: {type: int, min: 0, required: true, doc: Gauss-Newton iterations of the joint (landmark) initialisation}
       pose_depth_stages: {type: list, items: {type: int}, required: true, doc: globals sub-stages freeing joints up to this tree depth (SMPL - 3 ankles and spine3, 5 shoulders and head, 8 all)}
@@ -116,6 +119,18 @@ keys:
       forbid: {type: number, min: 0, required: true, doc: prior cost of a forbidden label (upper body lower garment; calves, feet upper garment)}
       refine_k: {type: int, min: 1, required: true, doc: a scan point chooses among the labels of its k nearest template vertices (1 = nearest vertex only)}
       refine_margin: {type: number, min: 0, required: true, doc: nats by which a point's colour must favour another nearby label to take it}
+      geometric:
+        type: dict
+        default: {}
+        doc: skin without colour (toolkit.segment.geometric), for scans with no colour
+        keys:
+          hug_m: {type: number, min: 0, default: 0.009, doc: gap (scan point to registered body) at which P(skin) is 0.5}
+          hug_scale_m: {type: number, min: 0, default: 0.002, doc: width of the logistic P(skin) in the gap}
+          gap_max_m: {type: number, min: 0, default: 0.015, doc: a scan point farther than this from the registered body is never skin}
+          slide_m: {type: number, min: 0, default: 0.006, doc: skin cost (std over frames of a vertex's gap / slide_m)^2}
+          sequence_weight: {type: number, min: 0, default: 1.0, doc: weight of the sequence's mean P(skin) per vertex against the frame's own}
+          skin_bias: {type: number, min: 0, default: 1.0, doc: nats on the skin label, so only sure skin is skin}
+          frames: {type: int, min: 1, default: 10, doc: registered frames (spread over the sequence) that measure hug and slide}
   initialisation:
     type: dict
     doc: pose initialisation protocol

@@ -5,7 +5,8 @@ frames, every visible marker is matched to its nearest body vertex; each set of
 matches gives an error per frame and marker (distance from the marker to its
 matched vertex in that frame), and the errors are averaged over the sets, which
 removes most of the correspondence error. Outputs: per-frame average landmark
-error and the cumulative curve (share of landmarks with error below d mm).
+error, the cumulative curve (share of landmarks with error below d mm) and
+the mean error per marker grouped by body region.
 """
 
 from __future__ import annotations
@@ -62,6 +63,44 @@ def cumulative_curve(errors_mm: np.ndarray, d_max: float | None = None, n: int =
     d = np.linspace(0.0, d_max, n)
     share = np.searchsorted(e, d, side="right") / e.size if e.size else np.zeros_like(d)
     return d, share
+
+
+MARKER_REGIONS = (("head", ("head", "neck")), ("hands", ("wrist", "hand")), ("arms", ("shoulder", "arm", "elbow")),
+                  ("torso", ("sternum", "back", "belly", "sacrum", "pelvis")), ("legs", ("thigh", "knee", "shin")),
+                  ("feet", ("ankle", "heel", "toe")))
+
+
+def marker_region(name: str) -> str:
+    """The body region of a marker from its name (the first region whose word it contains; 'other' if none)."""
+    return next((region for region, words in MARKER_REGIONS if any(w in name for w in words)), "other")
+
+
+def marker_table(marks: list["LandmarkErrors"]) -> str:
+    """Markdown table of the mean error (mm) per marker, grouped by body region (a bold mean row per
+    region), one column per method, over every sequence given."""
+    methods = list(dict.fromkeys(m.method for m in marks))
+    names = list(dict.fromkeys(n for m in marks for n in m.names))
+    per = {(m.method, n): [] for m in marks for n in m.names}
+    for m in marks:
+        for j, n in enumerate(m.names):
+            per[(m.method, n)].append(m.errors[:, j])
+
+    def cell(values: list[np.ndarray]) -> str:
+        e = np.concatenate(values) if values else np.array([])
+        e = e[np.isfinite(e)]
+        return f"{e.mean():.1f}" if e.size else "–"
+
+    lines = ["| region / marker | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    regions = [r for r, _ in MARKER_REGIONS] + ["other"]
+    for region in regions:
+        members = [n for n in names if marker_region(n) == region]
+        if not members:
+            continue
+        lines.append(f"| **{region}** | " + " | ".join(
+            f"**{cell([v for n in members for v in per.get((m, n), [])])}**" for m in methods) + " |")
+        lines += [f"| {n.replace('_', ' ')} | " + " | ".join(cell(per.get((m, n), [])) for m in methods) + " |"
+                  for n in members]
+    return "\n".join(lines) + "\n"
 
 
 @dataclass

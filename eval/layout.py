@@ -14,7 +14,7 @@ from pathlib import Path
 from toolkit.errors import UnderclothError
 
 NOT_BODIES = ("registration", "labels")
-METHOD_ORDER = ("naive", "visible_skin", "fusion")
+METHOD_ORDER = ("naive", "visible_skin", "registration", "fusion")
 FRAME_DIGITS = 6
 
 
@@ -58,8 +58,10 @@ def frame_files(folder: Path, seq: str) -> dict[int, Path]:
     return dict(sorted(found.items()))
 
 
-def discover_methods(out: str | Path, label: str | None = None) -> list[MethodSource]:
-    """Every method folder under a results folder that holds per-frame bodies, in the report's row order."""
+def discover_methods(out: str | Path, label: str | None = None, with_registration: bool = False) -> list[MethodSource]:
+    """Every method folder under a results folder that holds per-frame bodies, in the report's row order;
+    with_registration, `registration/` too (untextured scans are registered all cloth, so the registration
+    is a body inside the clothing, not a clothed template)."""
     out = Path(out)
     if not out.is_dir():
         raise UnderclothError(f"{out}: results folder not found; pass the --out folder of `undercloth fit`")
@@ -68,7 +70,8 @@ def discover_methods(out: str | Path, label: str | None = None) -> list[MethodSo
         if not seq_dir.is_dir():
             continue
         for d in seq_dir.iterdir():
-            if d.is_dir() and d.name not in NOT_BODIES and frame_files(d, seq_dir.name):
+            excluded = d.name in NOT_BODIES and not (with_registration and d.name == "registration")
+            if d.is_dir() and not excluded and frame_files(d, seq_dir.name):
                 folders.add(d.name)
     return sort_methods([MethodSource(name=f if label is None else f"{label}/{f}", out=out, folder=f, label=label)
                          for f in folders])

@@ -21,7 +21,7 @@ import numpy as np
 
 from eval import plots
 from eval.buff import BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, read_body, table_csv, table_markdown
-from eval.inria import LandmarkErrors, cumulative_curve, evaluate_inria
+from eval.inria import LandmarkErrors, cumulative_curve, evaluate_inria, marker_table
 from eval.layout import MethodSource, discover_methods, parse_results_arg, select_methods, sort_methods
 from eval.metrics import MM_PER_M, surface_error
 from toolkit.datasets import Dataset
@@ -41,6 +41,7 @@ class Protocol:
     garment_names: dict[str, str] = field(default_factory=dict)
     correspondence_sets: int = 10
     curve_max_mm: float | None = None
+    registration_is_body: bool = False
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @classmethod
@@ -54,7 +55,8 @@ class Protocol:
                    garments=list(garments), actions=list(spec.get("actions") or []),
                    garment_names={k: str(v) for k, v in garments.items()},
                    correspondence_sets=int(ev.get("correspondence_sets", 10)),
-                   curve_max_mm=float(max(thresholds)) if thresholds else None, paper=ev.get("paper") or {})
+                   curve_max_mm=float(max(thresholds)) if thresholds else None, paper=ev.get("paper") or {},
+                   registration_is_body=not spec.get("colour", True))
 
     def paper_markdown(self) -> str:
         """The published per-motion averages as a Markdown table ('' when the spec has none)."""
@@ -231,7 +233,8 @@ def inria_section(report_dir: Path, marks: list[LandmarkErrors], proto: Protocol
         f = e[np.isfinite(e)]
         lines.append(f"| {m} | {f.mean():.2f} | {np.median(f):.2f} | {np.percentile(f, 95):.2f} | {f.size} |"
                      if f.size else f"| {m} | – | – | – | 0 |")
-    lines += ["", _md_image(report_dir, p, "landmark curves"), ""]
+    lines += ["", _md_image(report_dir, p, "landmark curves"), "", "Mean error per marker (mm), by body region:", "",
+              marker_table(marks), ""]
     for subject, seq in sorted({(r.subject, r.seq) for r in marks}):
         recs = [r for r in marks if (r.subject, r.seq) == (subject, seq)]
         q = plots.plot_landmark_frames({r.method: (r.frames, r.frame_mean()) for r in recs},
@@ -256,7 +259,7 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
     found: list[MethodSource] = []
     for arg in results:
         label, path = parse_results_arg(arg)
-        found += discover_methods(path, label)
+        found += discover_methods(path, label, with_registration=proto.registration_is_body)
     methods = select_methods(sort_methods(found), method_patterns)
     if not methods:
         raise UnderclothError(f"{', '.join(results)}: no method folders with per-frame bodies "

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from eval.inria import correspondence_frames, cumulative_curve, evaluate_inria, landmark_errors
+from eval.inria import (LandmarkErrors, correspondence_frames, cumulative_curve, evaluate_inria, landmark_errors,
+                        marker_region, marker_table)
 from eval.layout import discover_methods, frame_name
 from toolkit.body.lbs import pose_body
 from toolkit.datasets import Dataset
@@ -77,3 +78,26 @@ def test_topology_change_is_a_clear_error(tmp_path, write_inria):
     write_ply(out / "s1" / seq / "detailed" / frame_name(seq, 12), V * 1000, F)
     with pytest.raises(UnderclothError, match="one topology"):
         evaluate_inria(Dataset(root), discover_methods(out), progress=False)
+
+
+def test_marker_table_groups_markers_by_region():
+    assert [marker_region(n) for n in ("head_top", "left_wrist", "right_elbow", "sacrum", "left_knee_lateral",
+                                       "right_heel", "tail")] == ["head", "hands", "arms", "torso", "legs", "feet",
+                                                                  "other"]
+    errors = np.array([[1.0, 2.0, 30.0], [3.0, np.nan, 50.0]])
+    marks = [LandmarkErrors("s", "q", m, [1, 2], ["head_top", "neck_back", "left_toe"], errors * k, [1])
+             for m, k in (("registration", 2.0), ("detailed", 1.0))]
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]] for r in marker_table(marks).splitlines()}
+    assert rows["region / marker"] == ["registration", "detailed"]
+    assert rows["**head**"] == ["**4.0**", "**2.0**"]  # mean of 1, 2, 3 (the NaN left out), x2 for registration
+    assert rows["neck back"] == ["4.0", "2.0"] and rows["**feet**"] == ["**80.0**", "**40.0**"]
+    assert "**torso**" not in rows
+
+
+def test_registration_is_a_method_only_when_asked(tmp_path):
+    root, out, model = write_inria(tmp_path)
+    seq = "layered_knee"
+    write_ply(out / "s1" / seq / "registration" / frame_name(seq, 10), model.v_template * 1000, model.f)
+    assert "registration" not in {m.name for m in discover_methods(out)}
+    names = [m.name for m in discover_methods(out, with_registration=True)]
+    assert names == ["naive", "registration", "detailed"]

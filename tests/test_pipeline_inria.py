@@ -56,3 +56,17 @@ def test_landmark_errors_are_finite_and_small(fitted):
     res = evaluate_inria(ds, methods, progress=False)
     assert res and np.isfinite(res[0].mean())
     assert res[0].mean() < 60.0
+
+
+def test_skin_is_found_without_colour(fitted):
+    """Labels from geometry and time: most points labelled skin are skin, and much of the bare skin is found."""
+    ds, out = fitted
+    seq = ds.sequence("00001", SEQ)
+    tp = fp = fn = 0
+    for frame in seq.frames[0:24:8]:
+        got, gt = np.load(out / "labels" / f"labels.{frame:06d}.npy") == 0, seq.gt_labels(frame) == 0
+        tp, fp, fn = tp + (got & gt).sum(), fp + (got & ~gt).sum(), fn + (~got & gt).sum()
+        conf = np.load(out / "labels" / f"skin_confidence.{frame:06d}.npy")
+        assert conf.shape == got.shape and conf[got].mean() > conf[~got].mean()
+    assert tp / (tp + fp) > 0.85 and tp / (tp + fn) > 0.5, (tp, fp, fn)
+    assert (out / "labels" / "geometry.npz").is_file()

@@ -178,16 +178,18 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
 
 
 def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
-                   force: bool, first: int) -> list[dict]:
-    """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template;
+                   force: bool, first: int, done: list[int]) -> list[dict]:
+    """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template
+    (from colour, or from geometry and time over the registered frames `done` for untextured scans);
     the sequence's first frame also gets the labelled preview PNG."""
     from toolkit.geometry import mesh_edges
     from toolkit.segment.prior import semantic_prior
-    from toolkit.segment.sequence import sequence_appearance, segment_and_write
+    from toolkit.segment.sequence import segment_and_write, sequence_appearance, sequence_geometry
 
     seq, out = ref.open(), Path(out)
     model, spec = cached_model(model_name), seq.dataset.spec["segmentation"]
     appearance = None if all_cloth else sequence_appearance(seq, out, out, model, spec, first)
+    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, out, out, model, spec, done)
     prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
     results = []
     for frame in frames:
@@ -195,7 +197,7 @@ def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: st
                 stage_path(out, "registration", seq.name, frame, "npz")):
             continue
         summary = segment_and_write(seq, frame, out, out, model, spec, appearance, prior, edges, all_cloth,
-                                    with_preview=frame == first)
+                                    with_preview=frame == first, geometry=geometry)
         results.append({"frame": frame, **summary})
     return results
 
@@ -250,7 +252,8 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
 def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
                   use_fusion: bool, force: bool) -> list[dict]:
     """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
-    shape without fusion) and theta_k, with the labels and l_skin x refine factor."""
+    shape without fusion) and theta_k, with the labels and l_skin x refine factor; with the spec's
+    `refine.free_pose` the pose moves too, held by the given landmarks (init_joints.npz) if any."""
     from toolkit.body.lbs import pose_body
     from toolkit.fit.frame import FrameFit, fit_frame
     from toolkit.scan import write_ply
@@ -261,6 +264,8 @@ def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str
     weights["skin"] *= spec["refine"]["skin_factor"]
     fu = FrameFit.load(out / "fusion" / "fusion_mesh.npz") if use_fusion else None
     units_scale = 1.0 / seq.dataset.scale
+    free_pose = bool(spec["refine"]["free_pose"])
+    joints = seq.init_joints() if free_pose else None
     results = []
     for frame in frames:
         npz = stage_path(out, "detailed", seq.name, frame, "npz")
@@ -278,8 +283,9 @@ def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str
         init = FrameFit(pose=reg.pose, trans=reg.trans, beta=beta, T_Est=template, vertices=reg.vertices,
                         faces=reg.faces)
         t0 = time.perf_counter()
+        given = None if joints is None else joints[seq.frame_index(frame)]
         fit = fit_frame(scan, model, labels=labels, weights=weights, init=init, template=template, beta=beta,
-                        fix_beta=True, fix_pose=True, settings=spec["solver"])
+                        fix_beta=True, fix_pose=not free_pose, settings=spec["solver"], joints=given)
         fit.save(npz, units=seq.units)
         results.append(_summary(fit, frame, time.perf_counter() - t0))
     return results
@@ -359,10 +365,11 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     st = stages["segmentation"] = StageLog()
     t0 = time.perf_counter()
     if not options.all_cloth:
-        from toolkit.segment.sequence import sequence_appearance
+        from toolkit.segment.sequence import sequence_appearance, sequence_geometry
 
-        sequence_appearance(seq, out, out, cached_model(model_name), spec["segmentation"], done[0])
-    res = run_tasks(segment_frames, [(ref, c, str(out), model_name, options.all_cloth, options.force, done[0])
+        if sequence_appearance(seq, out, out, cached_model(model_name), spec["segmentation"], done[0]) is None:
+            sequence_geometry(seq, out, out, cached_model(model_name), spec["segmentation"], done)
+    res = run_tasks(segment_frames, [(ref, c, str(out), model_name, options.all_cloth, options.force, done[0], done)
                                      for c in chunks(done, math.ceil(len(done) / workers))],
                     desc="segmentation", **kw)
     st.fitted = sum(len(r) for r in res)

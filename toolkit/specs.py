@@ -121,6 +121,17 @@ def _merge(base, over, rule: dict):
     return over
 
 
+def _with_defaults(value: dict, rule: dict) -> dict:
+    """`value` (a dict checked against `rule`) with every absent key that has a `default:` filled in,
+    recursively into the dicts it holds."""
+    for key, sub in rule.get("keys", {}).items():
+        if key not in value and "default" in sub:
+            value[key] = copy.deepcopy(sub["default"])
+        if sub.get("type") == "dict" and isinstance(value.get(key), dict):
+            value[key] = _with_defaults(value[key], sub)
+    return value
+
+
 def _resolve_path(kind: str | Path) -> Path:
     p = Path(kind)
     if p.suffix in (".yaml", ".yml"):
@@ -158,7 +169,7 @@ def load_spec(kind: str | Path) -> dict:
     for _, data in reversed(chain):
         merged = _merge(merged, {k: v for k, v in data.items() if k != "extends"}, schema)
     _check(merged, schema, "", path, required=True)
-    merged = copy.deepcopy(merged)
+    merged = _with_defaults(copy.deepcopy(merged), schema)
     merged["kind"] = Path(kind).stem
     merged["path"] = str(path)
     return merged

@@ -127,7 +127,7 @@ def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, schedu
     buff_report = run_eval([str(results / "buff"), f"all_cloth={results / 'buff_all_cloth'}"], data / "buff",
                            report / "buff", METHOD_ROWS)
     inria_report = run_eval([str(results / "inria")], data / "inria", report / "inria",
-                            ["naive", "fusion", "detailed"])
+                            ["naive", "registration", "fusion", "detailed"])
     header = [f"# undercloth benchmark ({'quick' if quick else 'full'})", "",
               f"Synthetic data: {plan.subjects} subject(s); BUFF-like {', '.join(plan.buff_garments)} x "
               f"{', '.join(plan.buff_actions)}; INRIA-like {', '.join(plan.inria_garments)} x "

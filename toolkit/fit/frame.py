@@ -235,15 +235,19 @@ def _geodesic(model: BodyModel):
 
 
 def _pose_sigma(model: BodyModel, s: dict) -> np.ndarray:
-    """(J, 3) pose prior standard deviations (radians) from solver.pose_prior_sigma (default + per joint)."""
+    """(J, 3) pose prior standard deviations (radians) from solver.pose_prior_sigma (default + per joint),
+    then solver.pose_prior_axis_sigma (per joint and axis)."""
     spec = s["pose_prior_sigma"]
     sig = np.full((model.n_joints, 3), float(spec["default"]))
-    for name, v in spec.items():
-        if name == "default":
-            continue
-        if name not in model.joint_names:
-            raise UnderclothError(f"data spec solver.pose_prior_sigma: unknown joint '{name}'")
-        sig[model.joint_names.index(name)] = float(v)
+    per_axis = s.get("pose_prior_axis_sigma") or {}
+    for key, values in (("pose_prior_sigma", {k: v for k, v in spec.items() if k != "default"}),
+                        ("pose_prior_axis_sigma", per_axis)):
+        for name, v in values.items():
+            if name not in model.joint_names:
+                raise UnderclothError(f"data spec solver.{key}: unknown joint '{name}'")
+            if np.size(v) not in (1, 3):
+                raise UnderclothError(f"data spec solver.{key}.{name}: give 3 values (x, y, z), not {v}")
+            sig[model.joint_names.index(name)] = np.asarray(v, dtype=np.float64)
     return sig
 
 

@@ -5,7 +5,11 @@ vertex, file order), `vertex_labels.<NNNNNN>.npy` (one per template vertex),
 `appearance.npz` + `appearance.json` (the fitted colour model),
 `labels.<NNNNNN>.png` (the first frame's labelled template, front and back,
 and the scan in colour and labelled),
-`segment.json` (settings, per-frame label counts and timings).
+`segment.json` (settings, per-frame label counts and timings). Untextured scans
+(no colour) are segmented from geometry and time instead (toolkit.segment.geometric):
+`geometry.npz` (the sequence's hug and slide per template vertex) and
+`skin_confidence.<NNNNNN>.npy` (P(skin) per scan vertex, float16) in place of
+the appearance files.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from toolkit.errors import UnderclothError
 from toolkit.io_atomic import write_json, write_npy
 from toolkit.segment.appearance import CLASS_NAMES, Appearance, fit_appearance
 from toolkit.segment.frame import segment_frame
+from toolkit.segment.geometric import SequenceGeometry, combine_frames, frame_geometry, segment_geometric
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +74,7 @@ def sequence_appearance(seq, fits_dir: Path, out_dir: Path, model, spec: dict, f
         return load_appearance(path)
     scan = seq.load_scan(frame)
     if scan.colors is None:
-        log.warning("%s: scans have no colour; every point is labelled cloth", seq.path)
+        log.info("%s: scans have no colour; skin is found from geometry and time", seq.path)
         return None
     V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
     appearance = fit_appearance(scan, V, semantic_groups(model), spec)
@@ -77,16 +82,40 @@ def sequence_appearance(seq, fits_dir: Path, out_dir: Path, model, spec: dict, f
     return appearance
 
 
+def sequence_geometry(seq, fits_dir: Path, out_dir: Path, model, spec: dict,
+                      frames: list[int]) -> SequenceGeometry:
+    """The hug and slide of an untextured sequence: `<out_dir>/labels/geometry.npz` if it exists, else
+    measured on up to `segmentation.geometric.frames` registered frames spread over `frames` and saved."""
+    path = Path(out_dir) / "labels" / "geometry.npz"
+    if path.is_file():
+        return SequenceGeometry.load(path)
+    geo = spec["geometric"]
+    pick = np.unique(np.round(np.linspace(0, len(frames) - 1, min(int(geo["frames"]), len(frames)))).astype(int))
+    used = [frames[i] for i in pick]
+    per_frame = [frame_geometry(seq.load_scan(f).points, registered_template(
+        fits_dir, seq.name, f, model.n_vertices, seq.dataset.scale), model.f, geo) for f in used]
+    result = combine_frames(per_frame, used, model.n_vertices)
+    result.save(path)
+    return result
+
+
 def segment_and_write(seq, frame: int, fits_dir: Path, out_dir: Path, model, spec: dict,
                       appearance: Appearance | None, prior: np.ndarray | None, edges: np.ndarray,
-                      all_cloth: bool = False, with_preview: bool = False) -> dict:
+                      all_cloth: bool = False, with_preview: bool = False,
+                      geometry: SequenceGeometry | None = None) -> dict:
     """Segment one frame from its registered template and write its labels (scan vertices, template
-    vertices) and, with_preview, the labelled PNG; returns the frame's summary (seconds, label counts)."""
+    vertices) and, with_preview, the labelled PNG; returns the frame's summary (seconds, label counts).
+    Without an appearance model, a sequence geometry segments the frame from geometry and time (and
+    writes the frame's skin confidence)."""
     t0 = time.perf_counter()
     labels_dir = Path(out_dir) / "labels"
     scan = seq.load_scan(frame)
     V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
-    seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
+    if appearance is None and geometry is not None and not all_cloth:
+        seg, confidence = segment_geometric(scan, V, model.f, geometry, prior, spec, edges)
+        write_npy(labels_dir / f"skin_confidence.{frame:06d}.npy", confidence.astype(np.float16))
+    else:
+        seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
     write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
     write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
     if with_preview:
@@ -120,13 +149,16 @@ def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_
     edges = mesh_edges(model.f)
     prior = semantic_prior(model, spec) if use_prior else None
     appearance = None if all_cloth else sequence_appearance(seq, fits_dir, out_dir, model, spec, frames[0])
+    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, fits_dir, out_dir, model,
+                                                                                   spec, frames)
     summary = {"sequence": f"{seq.subject}/{seq.name}", "all_cloth": all_cloth, "prior": use_prior,
                "settings": spec, "frames": {}}
     if appearance is not None:
         summary["appearance"] = appearance.to_dict()
     for k, frame in enumerate(tqdm(frames, desc=f"segment {seq.name}", unit="frame")):
         summary["frames"][f"{frame:06d}"] = segment_and_write(seq, frame, fits_dir, out_dir, model, spec, appearance,
-                                                              prior, edges, all_cloth, with_preview=k == 0)
+                                                              prior, edges, all_cloth, with_preview=k == 0,
+                                                              geometry=geometry)
     write_json(labels_dir / "segment.json", summary)
     log.info("%s/%s: %d frames labelled (%s) in %s", seq.subject, seq.name, len(frames),
              "all cloth" if all_cloth or appearance is None else "segmented", labels_dir)
