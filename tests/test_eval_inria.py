@@ -94,7 +94,7 @@ def test_marker_table_groups_markers_by_region():
     assert "**torso**" not in rows
 
 
-def test_registration_is_a_method_only_when_asked(tmp_path):
+def test_registration_is_a_method_only_when_asked(tmp_path, write_inria):
     root, out, model = write_inria(tmp_path)
     seq = "layered_knee"
     write_ply(out / "s1" / seq / "registration" / frame_name(seq, 10), model.v_template * 1000, model.f)

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from test_eval_metrics import toy_model
 from toolkit.geometry import mesh_edges, vertex_normals
 from toolkit.scan import Scan
 from toolkit.segment.geometric import (SequenceGeometry, combine_frames, frame_geometry, segment_geometric,
@@ -37,7 +36,7 @@ def test_defaults_come_from_the_schema():
     assert load_spec("synthetic_inria")["refine"]["free_pose"] is True
 
 
-def test_bare_part_is_skin_and_loose_sleeve_is_cloth():
+def test_bare_part_is_skin_and_loose_sleeve_is_cloth(toy_model):
     model, rng = toy_model(), np.random.default_rng(0)
     frames = [tube_scan(model, rng, swing) for swing in (0.0, 0.01, 0.025)]
     geo = [frame_geometry(s.points, model.v_template, model.f, SPEC["geometric"]) for s, _ in frames]
@@ -52,7 +51,7 @@ def test_bare_part_is_skin_and_loose_sleeve_is_cloth():
     assert conf[skin].mean() > 0.9 and conf[~skin].mean() < 0.1
 
 
-def test_a_region_that_hugs_only_in_one_frame_is_not_skin():
+def test_a_region_that_hugs_only_in_one_frame_is_not_skin(toy_model):
     """Cloth that touches the body in the segmented frame but swings off it in the others slides: cloth."""
     model, rng = toy_model(), np.random.default_rng(1)
     frames = [tube_scan(model, rng, swing) for swing in (-0.02, 0.01, 0.03)]
