@@ -47,7 +47,7 @@ def test_listing_and_metadata(tmp_path, make_layout):
     make_layout(tmp_path, meta)
     ds = Dataset(tmp_path)
     assert ds.kind == "inria" and ds.units == "mm" and ds.fps == 50 and ds.scale == 1e-3
-    assert ds.spec["weights"]["skin"] == 0
+    assert ds.spec["weights"]["skin"] == 100 and ds.spec["colour"] is False
     assert ds.subjects == ["00005", "00096"]
     assert ds.sequence_names("00005") == ["shortlong_tilt_twist_left", "shortshort_hips"]
     assert [(s.subject, s.name) for s in ds.sequences()][1:3] == [("00005", "shortshort_hips"),
