@@ -62,6 +62,18 @@ solver:
   max_rotation_step: 3.0
   tolerance: 0.001
   blas_threads: 1
+# A standing person's points lie within 2-3 median radii of the median point, a floor around the
+# feet within 3-4; support planes: 1 cm slab, at least 1% of the points, the rest at least 25 cm above.
+cleaning:
+  far_outlier_factor: 8
+  duplicate_tolerance_m: 1.0e-6
+  max_points: 200000
+  floor_tolerance_m: 0.01
+  floor_min_fraction: 0.01
+  floor_min_height_m: 0.25
+  floor_max_planes: 3
+  min_component_fraction: 0.002
+  seed: 0
 fusion: {sample_period_s: 0.3333333333333333}
 segmentation:
   fit_points: 20000

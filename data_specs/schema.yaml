@@ -96,6 +96,20 @@ keys:
       max_rotation_step: {type: number, min: 0, required: true, doc: largest joint rotation change (rad) of one step; longer steps are scaled down}
       tolerance: {type: number, min: 0, required: true, doc: stop a stage when the energy falls by less than this fraction}
       blas_threads: {type: int, min: 1, required: true, doc: BLAS threads during a fit (small matrices; frames run in parallel processes)}
+  cleaning:
+    type: dict
+    required: true
+    doc: scan cleaning before any geometry (toolkit.scan.clean_scan), lengths in metres
+    keys:
+      far_outlier_factor: {type: number, min: 0, required: true, doc: points farther from the scan's median point than this many median radii are far outliers}
+      duplicate_tolerance_m: {type: number, min: 0, required: true, doc: vertices closer than this are merged}
+      max_points: {type: int, min: 1, required: true, doc: larger scans are drawn down to this many points (uniform random subset)}
+      floor_tolerance_m: {type: number, min: 0, required: true, doc: half thickness of a support plane (floor, turntable top); points on it or beyond it are removed}
+      floor_min_fraction: {type: number, min: 0, required: true, doc: a support plane holds at least this fraction of the points}
+      floor_min_height_m: {type: number, min: 0, required: true, doc: the points off a support plane lie at least this high above it (median); flat body parts do not}
+      floor_max_planes: {type: int, min: 0, required: true, doc: at most this many support planes are removed (0 = keep floors)}
+      min_component_fraction: {type: number, min: 0, required: true, doc: floating components with fewer than this fraction of the points are debris}
+      seed: {type: int, required: true, doc: random seed of the point sampling and the plane search}
   fusion:
     type: dict
     required: true

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from toolkit.errors import UnderclothError
-from toolkit.scan import Scan, clean_scan, downsample, estimate_point_normals, read_scan, write_ply
+from toolkit.scan import (Scan, clean_scan, cleaning_settings, downsample, estimate_point_normals, read_scan,
+                          write_ply)
 
 PARTS = [  # centre, radii: a standing person made of ellipsoids, arms 3.5 cm from the torso
     ((0.0, 1.2, 0.0), (0.17, 0.3, 0.11)),
@@ -131,7 +132,7 @@ def test_clean_counts_each_problem(ellipsoid):
     V = V + [0, 0.9, 0]
     n = len(V)
     debris_V = np.array([[1.0, 1, 1], [1.01, 1, 1], [1.0, 1.01, 1]])
-    V2 = np.vstack([V, V[:5], [[np.nan, 0, 0]], [[5.0, 5, 5]], debris_V])
+    V2 = np.vstack([V, V[:5], [[np.nan, 0, 0]], [[0.0, 0.9, 0]], debris_V, [[5e3, 5, 5]]])
     F2 = np.vstack([
         F,
         [[n, n + 1, 2]],              # uses duplicates of 0,1 -> repeats face (0,1,2) after merging
@@ -142,8 +143,8 @@ def test_clean_counts_each_problem(ellipsoid):
     ])
     colors = np.random.default_rng(0).uniform(size=(len(V2), 3))
     scan = _scan_from_mesh(V2, F2, colors=colors)
-    out, counts = clean_scan(scan, min_component_fraction=0.01)
-    assert counts["nonfinite_points"] == 1
+    out, counts = clean_scan(scan, dict(cleaning_settings(), min_component_fraction=0.01))
+    assert counts["nonfinite_points"] == 1 and counts["far_outliers"] == 1
     assert counts["duplicate_vertices"] == 5
     assert counts["degenerate_faces"] == 2
     assert counts["duplicate_faces"] == 1
@@ -161,7 +162,7 @@ def test_clean_point_cloud_removes_far_outliers():
     far = rng.uniform(-3, 3, size=(200, 3)) + [0, 5, 0]
     scan = Scan(points=np.vstack([P, far]), faces=None, normals=np.vstack([N, N[:200]]))
     out, counts = clean_scan(scan)
-    assert counts["debris_points"] >= 195
+    assert counts["far_outliers"] + counts["debris_points"] >= 195
     assert out.n_points >= len(P) - 50
     assert (out.source_index < len(P)).sum() >= len(P) - 50
 

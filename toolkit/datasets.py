@@ -314,11 +314,13 @@ class Sequence:
         return self._files[frame]
 
     def load_scan(self, frame: int, clean: bool = False):
-        """The frame's `Scan` in metres; with clean, `clean_scan` applied (scan.source_index maps to the file)."""
-        from toolkit.scan import clean_scan, read_scan
+        """The frame's `Scan` in metres; with clean, cleaned with the spec's `cleaning:` settings
+        (`read_clean_scan`; scan.source_index maps to the file, scan.cleaning counts the removals)."""
+        from toolkit.scan import read_clean_scan, read_scan
 
-        scan = read_scan(self.scan_path(frame), units=self.units)
-        return clean_scan(scan)[0] if clean else scan
+        if clean:
+            return read_clean_scan(self.scan_path(frame), self.units, self.dataset.spec["cleaning"])[0]
+        return read_scan(self.scan_path(frame), units=self.units)
 
     def scans(self, frames: list[int] | None = None, clean: bool = False):
         """Yield (frame, Scan) lazily, in frame order."""

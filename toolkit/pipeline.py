@@ -172,7 +172,8 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
         fit = fit_frame(scan, model, labels=labels, weights=spec["weights"],
                         init=None if init_joints is not None else prev, joints=init_joints, settings=spec["solver"])
         fit.save(npz, units=seq.units)
-        results.append(_summary(fit, frame, time.perf_counter() - t0))
+        results.append(dict(_summary(fit, frame, time.perf_counter() - t0),
+                            cleaning={k: v for k, v in scan.cleaning.items() if v}))
         prev = fit
     return results
 

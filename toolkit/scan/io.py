@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UnderclothError
+from toolkit.scan.extent import within_extent
 from toolkit.scan.normals import scan_normals
 from toolkit.scan.obj import read_obj
 from toolkit.scan.ply import read_ply
@@ -28,7 +29,8 @@ class Scan:
     normals (P, 3) unit, outward; colors (P, 3) float in [0, 1] or None;
     path the source file; units the file's units; source_index (P,) int64
     index of each point in the file (labels files index the file's vertices:
-    `labels[scan.source_index]` follows cleaning and downsampling).
+    `labels[scan.source_index]` follows cleaning and downsampling); cleaning
+    the number of points removed per kind by `clean_scan` (empty before).
     """
 
     points: np.ndarray
@@ -38,6 +40,7 @@ class Scan:
     path: str = ""
     units: str = "m"
     source_index: np.ndarray = field(default=None)
+    cleaning: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -122,8 +125,9 @@ def read_mesh(path: str | Path, require_faces: bool = True) -> tuple[np.ndarray,
 
 
 def person_extent(points: np.ndarray) -> float:
-    """Robust largest bounding-box side (0.5-99.5 percentiles) of finite points (P, 3), in their units."""
-    p = points[np.isfinite(points).all(axis=1)]
+    """Robust largest bounding-box side (0.5-99.5 percentiles) of the finite points (P, 3) within the
+    scan's robust extent (far outliers left out), in their units."""
+    p = points[within_extent(points)]
     if len(p) == 0:
         return 0.0
     lo, hi = np.percentile(p, [0.5, 99.5], axis=0)
@@ -156,12 +160,13 @@ def check_units(points: np.ndarray, units: str, path: str | Path = "scan") -> fl
     return UNIT_SCALE[units]
 
 
-def read_scan(path: str | Path, units: str | None = None) -> Scan:
+def read_scan(path: str | Path, units: str | None = None, estimate_normals: bool = True) -> Scan:
     """Read a PLY/OBJ scan into a `Scan` in metres (units 'mm' | 'm' | 'cm', or None to infer).
 
     Points are kept as stored (no cleaning; see `clean_scan`), so indices match
-    the file's vertices. Normals: the file's, else from faces, else estimated;
-    oriented outward.
+    the file's vertices. Normals: the file's, else from faces, else estimated
+    (left zero when not estimate_normals, for `clean_scan` to estimate after
+    cleaning); oriented outward.
     """
     path = Path(path)
     pts, faces, colors, normals = _read_raw(path)
@@ -171,5 +176,5 @@ def read_scan(path: str | Path, units: str | None = None) -> Scan:
         units = infer_units(pts, path)
     scale = check_units(pts, units, path)
     pts = pts * scale
-    return Scan(points=pts, faces=faces, normals=scan_normals(pts, faces, normals),
+    return Scan(points=pts, faces=faces, normals=scan_normals(pts, faces, normals, estimate_normals),
                 colors=colors, path=str(path), units=units)

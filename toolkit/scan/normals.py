@@ -6,6 +6,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from toolkit.geometry import PointIndex, face_normals, mesh_components, vertex_normals
+from toolkit.scan.extent import within_extent
 
 
 def _unit(n: np.ndarray) -> np.ndarray:
@@ -80,47 +81,64 @@ def orient_point_normals(points: np.ndarray, normals: np.ndarray, n_coarse: int 
     return out
 
 
+def local_normals(points: np.ndarray, idx: np.ndarray | None = None, k: int = 16) -> np.ndarray:
+    """Unit, unoriented normals (Q, 3) of points[idx] (all points when idx is None) from the smallest
+    principal axis of their k nearest neighbours among points (P, 3)."""
+    points = np.asarray(points, dtype=np.float64)
+    queries = points if idx is None else points[idx]
+    if len(points) < 3:
+        return np.tile([0.0, 0.0, 1.0], (len(queries), 1))
+    return pca_normals(points, PointIndex(points).nearest(queries, k=min(k, len(points)))[1])
+
+
+def pca_normals(points: np.ndarray, nb: np.ndarray) -> np.ndarray:
+    """Unit, unoriented normals (Q, 3): the smallest principal axis of each neighbourhood, rows of
+    indices nb (Q, k) into points (P, 3)."""
+    local = points[nb] - points[nb].mean(axis=1, keepdims=True)
+    return _unit(np.linalg.eigh(np.einsum("pki,pkj->pij", local, local))[1][:, :, 0])
+
+
 def estimate_point_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
     """Unit normals (P, 3) of a point cloud from the smallest principal axis of each k-neighbourhood, oriented outward."""
     points = np.asarray(points, dtype=np.float64)
     if len(points) < 3:
         return np.tile([0.0, 0.0, 1.0], (len(points), 1))
-    _, nb = PointIndex(points).nearest(points, k=min(k, len(points)))
-    local = points[nb] - points[nb].mean(axis=1, keepdims=True)
-    cov = np.einsum("pki,pkj->pij", local, local)
-    _, vec = np.linalg.eigh(cov)
-    return orient_point_normals(points, _unit(vec[:, :, 0]))
+    return orient_point_normals(points, local_normals(points, k=k))
 
 
-def scan_normals(points: np.ndarray, faces: np.ndarray | None, file_normals: np.ndarray | None) -> np.ndarray:
-    """Outward unit normals (P, 3) of a scan: the file's when present, else from faces, else estimated.
+def scan_normals(points: np.ndarray, faces: np.ndarray | None, file_normals: np.ndarray | None,
+                 estimate: bool = True) -> np.ndarray:
+    """Outward unit normals (P, 3) of a scan: the file's when present, else from faces, else estimated
+    (zero rows when not `estimate`: `clean_scan` estimates them on the cleaned points).
 
-    Non-finite points get zero normals; mesh vertices in no face take the
-    normal of their nearest vertex that has one.
+    Non-finite points and points far outside the scan's robust extent (extent.within_extent) get
+    zero normals and take no part; mesh vertices in no face take the normal of their nearest vertex
+    that has one.
     """
     points = np.asarray(points, dtype=np.float64)
-    finite = np.isfinite(points).all(axis=1)
+    near = within_extent(points)
     out = np.zeros_like(points)
-    if not finite.any():
+    if not near.any():
         return out
+    V = np.where(near[:, None], points, 0.0)
+    F = None if faces is None or not len(faces) else faces[near[faces].all(axis=1)]
     if file_normals is not None:
-        n = _unit(np.nan_to_num(np.asarray(file_normals, dtype=np.float64)))
-        if faces is not None and len(faces):
-            return orient_mesh_normals(points, faces, n)
-        if np.einsum("ij,ij->", n[finite], points[finite] - points[finite].mean(axis=0)) < 0:
+        n = _unit(np.nan_to_num(np.asarray(file_normals, dtype=np.float64))) * near[:, None]
+        if F is not None and len(F):
+            return orient_mesh_normals(V, F, n)
+        if np.einsum("ij,ij->", n[near], points[near] - np.median(points[near], axis=0)) < 0:
             n = -n
         return n
-    if faces is not None and len(faces):
-        V = np.where(finite[:, None], points, 0.0)
-        F = faces[finite[faces].all(axis=1)]
+    if F is not None and len(F):
         area_normals = face_normals(V, F, unit=False)
         n = vertex_normals(V, F, area_normals)
         n = orient_mesh_normals(V, F, n, area_normals)
         has = np.linalg.norm(n, axis=1) > 0
-        missing = finite & ~has
+        missing = near & ~has
         if missing.any() and has.any():
-            _, near = PointIndex(points[has]).nearest(points[missing])
-            n[missing] = n[has][near]
+            _, nearest = PointIndex(points[has]).nearest(points[missing])
+            n[missing] = n[has][nearest]
         return n
-    out[finite] = estimate_point_normals(points[finite])
+    if estimate:
+        out[near] = estimate_point_normals(points[near])
     return out
