@@ -72,6 +72,38 @@ def _random_model(n=60, n_betas=4, posedirs=True, seed=0) -> BodyModel:
                      weights=w, parents=np.array(SMPL_PARENTS), posedirs=pd)
 
 
+PARTS = [  # centre, radii: a standing person made of ellipsoids, arms 3.5 cm from the torso
+    ((0.0, 1.2, 0.0), (0.17, 0.3, 0.11)),
+    ((0.0, 1.62, 0.0), (0.09, 0.11, 0.1)),
+    ((-0.1, 0.47, 0.0), (0.07, 0.45, 0.07)),
+    ((0.1, 0.47, 0.0), (0.07, 0.45, 0.07)),
+    ((-0.255, 1.15, 0.0), (0.045, 0.3, 0.045)),
+    ((0.255, 1.15, 0.0), (0.045, 0.3, 0.045)),
+]
+
+
+def _person_cloud(n=40000, seed=0):
+    """Points (P, 3) on the outer surface of the ellipsoid person, with analytic outward normals (P, 3)."""
+    rng = np.random.default_rng(seed)
+    pts, nrm = [], []
+    for c, r in PARTS:
+        u = rng.normal(size=(n // len(PARTS), 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        pts.append(np.asarray(c) + u * r)
+        g = u / np.asarray(r)
+        nrm.append(g / np.linalg.norm(g, axis=1, keepdims=True))
+    P, N = np.vstack(pts), np.vstack(nrm)
+    inside_other = np.zeros(len(P), bool)
+    for c, r in PARTS:
+        inside_other |= (((P - c) / r) ** 2).sum(1) < 0.98
+    return P[~inside_other], N[~inside_other]
+
+
+@pytest.fixture(scope="session")
+def person_cloud():
+    return _person_cloud
+
+
 @pytest.fixture(scope="session")
 def ellipsoid():
     return _ellipsoid

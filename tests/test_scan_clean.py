@@ -9,33 +9,6 @@ from toolkit.errors import UnderclothError
 from toolkit.scan import (Scan, clean_scan, cleaning_settings, downsample, estimate_point_normals, read_scan,
                           write_ply)
 
-PARTS = [  # centre, radii: a standing person made of ellipsoids, arms 3.5 cm from the torso
-    ((0.0, 1.2, 0.0), (0.17, 0.3, 0.11)),
-    ((0.0, 1.62, 0.0), (0.09, 0.11, 0.1)),
-    ((-0.1, 0.47, 0.0), (0.07, 0.45, 0.07)),
-    ((0.1, 0.47, 0.0), (0.07, 0.45, 0.07)),
-    ((-0.255, 1.15, 0.0), (0.045, 0.3, 0.045)),
-    ((0.255, 1.15, 0.0), (0.045, 0.3, 0.045)),
-]
-
-
-def person_cloud(n=40000, seed=0):
-    """Points (P, 3) on the outer surface of the ellipsoid person, with analytic outward normals (P, 3)."""
-    rng = np.random.default_rng(seed)
-    pts, nrm = [], []
-    for c, r in PARTS:
-        u = rng.normal(size=(n // len(PARTS), 3))
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        pts.append(np.asarray(c) + u * r)
-        g = u / np.asarray(r)
-        nrm.append(g / np.linalg.norm(g, axis=1, keepdims=True))
-    P, N = np.vstack(pts), np.vstack(nrm)
-    inside_other = np.zeros(len(P), bool)
-    for c, r in PARTS:
-        inside_other |= (((P - c) / r) ** 2).sum(1) < 0.98
-    return P[~inside_other], N[~inside_other]
-
-
 def test_units_inferred_and_logged(tmp_path, caplog, person_mesh_mm):
     V, F = person_mesh_mm(40, 60)
     write_ply(tmp_path / "mm.ply", V, F)
@@ -97,7 +70,7 @@ def test_open_fragment_normals_face_away_from_body(tmp_path, person_mesh_mm):
         assert (np.einsum("ij,ij->i", s.normals[:len(V)], s.points[:len(V)] - [0, 0.9, 0]) > 0).all()
 
 
-def test_file_normals_used_and_oriented(tmp_path, person_mesh_mm):
+def test_file_normals_used_and_oriented(tmp_path, person_mesh_mm, person_cloud):
     from toolkit.geometry import vertex_normals
 
     V, F = person_mesh_mm(40, 60)
@@ -112,7 +85,7 @@ def test_file_normals_used_and_oriented(tmp_path, person_mesh_mm):
     assert np.allclose(read_scan(tmp_path / "pc.ply").normals, N)
 
 
-def test_point_cloud_normals_estimated_outward():
+def test_point_cloud_normals_estimated_outward(person_cloud):
     P, N = person_cloud()
     est = estimate_point_normals(P)
     agree = np.einsum("ij,ij->i", est, N)
@@ -156,7 +129,7 @@ def test_clean_counts_each_problem(ellipsoid):
     assert np.array_equal(np.sort(np.sort(out.faces, 1), 0), np.sort(np.sort(F, 1), 0))
 
 
-def test_clean_point_cloud_removes_far_outliers():
+def test_clean_point_cloud_removes_far_outliers(person_cloud):
     P, N = person_cloud(20000)
     rng = np.random.default_rng(3)
     far = rng.uniform(-3, 3, size=(200, 3)) + [0, 5, 0]
@@ -186,7 +159,7 @@ def test_source_index_follows_labels(tmp_path, person_mesh_mm):
     assert np.allclose(sub.points, V[sub.source_index] / 1000)
 
 
-def test_downsample_n_and_voxel():
+def test_downsample_n_and_voxel(person_cloud):
     P, N = person_cloud(30000)
     scan = Scan(points=P, faces=None, normals=N)
     a = downsample(scan, n=1000)

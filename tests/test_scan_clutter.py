@@ -4,9 +4,7 @@ import logging
 
 import numpy as np
 import pytest
-from test_scan_clean import person_cloud
-
-from eval.bench_scanner import disc_points, turntable_points
+from eval.bench.bm_scanner import disc_points, turntable_points
 from toolkit.scan import Scan, clean_scan, cleaning_settings, read_clean_scan, read_scan, write_ply
 from toolkit.scan.planes import remove_support_planes
 
@@ -20,18 +18,18 @@ def _tilt(points, pivot, degrees=7.0):
     return (points - pivot) @ R.T + pivot + [0.3, -0.25, 0.4]
 
 
-def _squatting_cloud(rng):
-    """The ellipsoid person lowered so that a hand (the arm's lower end) is 1.5 cm above the feet's
-    floor; points (P, 3) and the floor height."""
+def _squatting_cloud(person_cloud):
+    """The ellipsoid person with an arm lowered so that the hand (its lower end) is 1.5 cm above the
+    feet's floor; points (P, 3) and the floor height."""
     P, _ = person_cloud(30000, seed=1)
     arm = P[:, 0] > 0.2
     P[arm, 1] -= P[arm, 1].min() - (P[:, 1].min() + 0.015)
     return P, P[:, 1].min() - 0.002
 
 
-def test_floor_and_turntable_removed_not_feet_or_hand():
+def test_floor_and_turntable_removed_not_feet_or_hand(person_cloud):
     rng = np.random.default_rng(0)
-    P, floor_y = _squatting_cloud(rng)
+    P, floor_y = _squatting_cloud(person_cloud)
     foot = np.array([0.0, floor_y, 0.0])
     clutter = np.vstack([turntable_points(foot, 0.4, 0.07, 6000, rng, 0.001),
                          disc_points(foot - 0.07 * UP, UP, 1.2, 12000, rng, 0.001)])
@@ -44,14 +42,14 @@ def test_floor_and_turntable_removed_not_feet_or_hand():
     assert keep[len(P):].mean() < 0.02
 
 
-def test_body_without_floor_keeps_every_point():
+def test_body_without_floor_keeps_every_point(person_cloud):
     P, _ = person_cloud(30000)
     for pts in (P, _tilt(P, P.mean(0), 40.0)):
         keep, planes = remove_support_planes(pts, cleaning_settings())
         assert planes == 0 and keep.all()
 
 
-def test_far_outliers_dropped_first_with_a_warning(tmp_path, caplog):
+def test_far_outliers_dropped_first_with_a_warning(tmp_path, caplog, person_cloud):
     P, _ = person_cloud(20000)
     pts = np.vstack([P * 1000, [[1e20, 0, 0]], np.full((10, 3), 1e15), [[np.nan, 0, 0]], [[np.inf, 1, 1]]])
     write_ply(tmp_path / "far.ply", pts)
@@ -66,14 +64,14 @@ def test_far_outliers_dropped_first_with_a_warning(tmp_path, caplog):
     assert np.array_equal(ref.points, scan.points) and np.array_equal(ref.normals, scan.normals)
 
 
-def test_units_not_fooled_by_many_far_points(tmp_path):
+def test_units_not_fooled_by_many_far_points(tmp_path, person_cloud):
     P, _ = person_cloud(20000)
     far = np.random.default_rng(0).uniform(-1e6, 1e6, size=(len(P) // 20, 3))
     write_ply(tmp_path / "m.ply", np.vstack([P, far]))
     assert read_scan(tmp_path / "m.ply").units == "m"
 
 
-def test_huge_point_count_is_sampled():
+def test_huge_point_count_is_sampled(person_cloud):
     P, N = person_cloud(240000)
     settings = dict(cleaning_settings(), max_points=50000)
     scan = Scan(points=P, faces=None, normals=np.zeros_like(P))
@@ -93,7 +91,7 @@ def model():
 
 
 def _fit_error(path, frame, model):
-    from eval.bench_fit import surface_error
+    from eval.bench.bm_fit import surface_error
     from toolkit.fit.frame import fit_frame
 
     scan, counts = read_clean_scan(path)
@@ -102,7 +100,7 @@ def _fit_error(path, frame, model):
 
 
 def test_point_cloud_with_floor_and_outliers_fitted_like_the_clean_cloud(model, tmp_path):
-    from eval.bench_fit import synthetic_frame
+    from eval.bench.bm_fit import synthetic_frame
 
     rng = np.random.default_rng(2)
     frame = synthetic_frame(model, rng, 8000, yaw=0.7, holes=0.03, noise_m=0.001)
@@ -121,7 +119,7 @@ def test_point_cloud_with_floor_and_outliers_fitted_like_the_clean_cloud(model, 
 
 def test_one_vertex_at_1e20_does_not_change_a_mesh_fit(model, tmp_path):
     """A vertex at 1e20 gives the fit of the mesh without that vertex (bit for bit), close to the whole mesh's."""
-    from eval.bench_fit import synthetic_frame
+    from eval.bench.bm_fit import synthetic_frame
     from toolkit.body.lbs import pose_body
 
     frame = synthetic_frame(model, np.random.default_rng(3), 100, yaw=-0.4)

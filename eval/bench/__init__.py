@@ -5,6 +5,7 @@
     python -m eval.bench.bm_geometry   closest points, KD-trees, normals, geodesics, scan I/O
     python -m eval.bench.bm_memory     peak memory of `undercloth fit` as the number of frames grows
     python -m eval.bench.bm_register   the registration stage as `undercloth fit` runs it
+    python -m eval.bench.bm_scanner    point clouds, floors, turntables, far outliers, 1M points (accuracy, time)
     python -m eval.bench.bm_segment    skin/garment segmentation accuracy and MRF time
     python -m eval.bench.bm_synth      the synthetic scan generator
 """

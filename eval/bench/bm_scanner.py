@@ -1,6 +1,6 @@
 """Benchmark of real-scanner input: point clouds, clutter, far outliers, huge point counts (mm, seconds).
 
-    python -m eval.bench_scanner [--data DIR] [--sequence S] [--frames 0:60:20] [--points 1000000]
+    python -m eval.bench.bm_scanner [--data DIR] [--sequence S] [--frames 0:60:20] [--points 1000000]
         [--out DIR] [--variants mesh cloud ...]
 
 Each selected frame of a synthetic sequence (generated into `--data` when it
@@ -79,7 +79,7 @@ def clutter(points: np.ndarray, rng: np.random.Generator, scale: float) -> np.nd
 def make_variants(V: np.ndarray, F: np.ndarray, colors, scale: float, n_dense: int, seed: int) -> dict:
     """variant name -> (points (P, 3), faces or None, colors or None, rigid (R (3, 3), pivot (3,), shift (3,))
     metres applied to the scene, or None)."""
-    from eval.bench_fit import sample_surface
+    from eval.bench.bm_fit import sample_surface
 
     rng = np.random.default_rng(seed)
     out = {"mesh": (V, F, colors, None), "cloud": (V, None, None, None)}
@@ -100,7 +100,7 @@ def make_variants(V: np.ndarray, F: np.ndarray, colors, scale: float, n_dense: i
 def fit_variant(path: Path, model, spec: dict, body: np.ndarray, clean_points: np.ndarray, rigid) -> dict:
     """Read, clean and cold-fit one variant file; errors (mm) against the ground-truth body (N, 3) and
     the clean scan's points (P, 3), both moved by `rigid` when the variant was."""
-    from eval.bench_fit import surface_error
+    from eval.bench.bm_fit import surface_error
     from toolkit.fit.frame import fit_frame
     from toolkit.scan import read_clean_scan
 
@@ -121,7 +121,7 @@ def fit_variant(path: Path, model, spec: dict, body: np.ndarray, clean_points: n
 
 
 def main(argv: list[str] | None = None) -> int:
-    from eval.bench_register import ensure_data
+    from eval.bench.bm_register import ensure_data
     from toolkit.datasets import Dataset
     from toolkit.pipeline import cached_model, select_frames
     from toolkit.scan import read_mesh, read_ply, write_ply
