@@ -55,7 +55,7 @@ def vertex_normals(V: np.ndarray, F: np.ndarray, area_normals: np.ndarray | None
     idx = F.ravel()
     n = np.stack([np.bincount(idx, weights=fn[:, c], minlength=len(V)) for c in range(3)], axis=1)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+    return np.divide(n, norm, out=np.zeros(n.shape), where=norm > 0)  # float even for no faces
 
 
 def mesh_edges(F: np.ndarray) -> np.ndarray:

@@ -18,6 +18,8 @@ from __future__ import annotations
 import copy
 import logging
 import time
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
 from pathlib import Path
@@ -74,7 +76,7 @@ class FrameFit:
         try:
             with np.load(path, allow_pickle=False) as z:
                 d = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:  # missing or damaged
             raise UnderclothError(f"{path}: cannot read frame fit ({exc}); re-run the fit") from exc
         missing = [k for k in ("pose", "trans", "beta", "T_Est", "vertices", "faces") if k not in d]
         if missing:

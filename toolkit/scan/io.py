@@ -102,6 +102,9 @@ def _read_raw(path: Path):
             else:
                 c = c.astype(np.float64)
                 colors = c / 255.0 if c.max(initial=0) > 1.0 else c
+                if not ((colors >= 0) & (colors <= 1)).all():
+                    raise UnderclothError(f"{path}: PLY vertex colours '{names[0]}'.. must lie in 0..1 (or 0..255) "
+                                          "as floats; the file is damaged")
             break
     normals = None
     if all(n in vx for n in ("nx", "ny", "nz")):

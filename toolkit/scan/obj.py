@@ -39,7 +39,7 @@ def _face_indices(path, rows: list[bytes], n_vertices: int) -> np.ndarray:
     lengths = np.bincount(line[starts], minlength=len(rows))
     try:
         flat = np.array(text.split(), dtype=np.int64)
-    except ValueError as exc:
+    except (ValueError, OverflowError) as exc:
         raise UnderclothError(f"{path}: an OBJ 'f' line holds an index that is not an integer") from exc
     flat = np.where(flat < 0, flat + n_vertices, flat - 1)
     if flat.size and (flat.min() < 0 or flat.max() >= n_vertices):
@@ -69,6 +69,8 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | Non
     if v.shape[1] < 3:
         raise UnderclothError(f"{path}: OBJ 'v' lines need three coordinates")
     colors = v[:, 3:6] if v.shape[1] >= 6 else None
+    if colors is not None and not ((colors >= 0) & (colors <= 255)).all():
+        raise UnderclothError(f"{path}: OBJ vertex colours must lie in 0..1 (or 0..255); the file is damaged")
     vn = _floats(path, groups[b"vn"], "vn")
     normals = vn[:, :3] if len(vn) == len(v) and vn.shape[1] >= 3 else None
     faces = _face_indices(path, groups[b"f"], len(v))

@@ -3,6 +3,12 @@
 Fixed-size records (vertices; triangle faces whose count lists are all 3) are
 read with one `np.frombuffer` over a structured dtype. Other layouts (polygons,
 mixed list lengths, extra list properties) go through a general path.
+
+A file that does not hold what its header declares is refused (UnderclothError naming the file):
+short data, data left over after the last element (other than whitespace or NUL padding), ascii
+values outside their declared integer type (a colour of 300 in a uchar), non-integer or negative
+list lengths, face index types too small for the vertex count, and index lists in an element not
+named 'face' (which would otherwise turn a mesh into a point cloud).
 """
 
 from __future__ import annotations
@@ -87,6 +93,8 @@ def _parse_header(path, raw: bytes) -> tuple[str, list[PlyElement], int]:
             elements[-1].properties.append(PlyProperty(tok[2], PLY_TYPES[tok[1]]))
         elif (tok[0] == "property" and elements and len(tok) == 5 and tok[1] == "list"
               and tok[2] in PLY_TYPES and tok[3] in PLY_TYPES):
+            if PLY_TYPES[tok[2]][0] == "f":
+                _fail(path, f"PLY list property '{tok[4]}' has a {tok[2]} length; lengths must be integers")
             elements[-1].properties.append(PlyProperty(tok[4], PLY_TYPES[tok[3]], PLY_TYPES[tok[2]]))
         else:
             _fail(path, f"unreadable PLY header line {line!r}")
@@ -112,6 +120,10 @@ def _check_elements(path, elements: list[PlyElement]) -> tuple[PlyElement, PlyEl
     for p in vertex.properties:
         if p.count_type is not None:
             _fail(path, f"PLY vertex property '{p.name}' is a list; vertex properties must be scalars")
+    for element in elements:
+        if element.name != "face" and any(p.name in FACE_LIST_NAMES for p in element.properties):
+            _fail(path, f"PLY element '{element.name}' lists vertex indices, but only an element named 'face' "
+                        "is read as faces; rename it 'face' or re-export the scan")
     face = by_name.get("face")
     if face is not None:
         lists = [p for p in face.properties if p.name in FACE_LIST_NAMES]
@@ -119,7 +131,14 @@ def _check_elements(path, elements: list[PlyElement]) -> tuple[PlyElement, PlyEl
             _fail(path, "PLY face element has no 'vertex_indices' property")
         if lists[0].count_type is None or lists[0].dtype[0] == "f":
             _fail(path, "PLY face property 'vertex_indices' must be a list of integers")
+        if np.iinfo(lists[0].dtype).max < vertex.count - 1:
+            _fail(path, f"PLY face indices of type {_type_name(lists[0].dtype)} cannot address {vertex.count} "
+                        "vertices; the header is damaged")
     return vertex, face
+
+
+def _type_name(dtype: str) -> str:
+    return next(name for name, code in PLY_TYPES.items() if code == dtype)
 
 
 def _scalar_dtype(element: PlyElement, order: str) -> np.dtype:
@@ -148,6 +167,17 @@ def triangulate_polygons(lengths: np.ndarray, flat: np.ndarray) -> np.ndarray:
     return np.column_stack([flat[base], flat[base + fan], flat[base + fan + 1]]).astype(np.int64)
 
 
+def _binary_length(path, buf: bytes, dtype: np.dtype, offset: int, element: PlyElement) -> int:
+    """The list length stored at `offset`; the file ending there or a negative length is an error."""
+    if offset + dtype.itemsize > len(buf):
+        _fail(path, f"the PLY file is truncated (it ends inside element '{element.name}'); re-export or "
+                    "re-copy the scan")
+    k = int(np.frombuffer(buf, dtype, 1, offset)[0])
+    if k < 0:
+        _fail(path, f"PLY element '{element.name}' has a list of negative length {k}; the file is damaged")
+    return k
+
+
 def _read_binary_list_element(path, buf: bytes, offset: int, element: PlyElement, order: str):
     """Read an element with list properties; return ({name: array or (lengths, flat)}, bytes used)."""
     props = element.properties
@@ -155,10 +185,7 @@ def _read_binary_list_element(path, buf: bytes, offset: int, element: PlyElement
     if n == 0:
         return {}, 0
     if props[0].count_type is not None:
-        first = np.frombuffer(buf, order + props[0].count_type, 1, offset)
-        if first.size == 0:
-            _fail(path, "the PLY file is truncated (it ends inside the face list)")
-        k = int(first[0])
+        k = _binary_length(path, buf, np.dtype(order + props[0].count_type), offset, element)
         fields = []
         for p in props:
             if p.count_type is None:
@@ -190,7 +217,7 @@ def _read_binary_list_general(path, buf: bytes, offset: int, element: PlyElement
                     values[p.name].append(np.frombuffer(buf, scalars[p.name], 1, offset)[0])
                     offset += scalars[p.name].itemsize
                 else:
-                    k = int(np.frombuffer(buf, counts[p.name], 1, offset)[0])
+                    k = _binary_length(path, buf, counts[p.name], offset, element)
                     offset += counts[p.name].itemsize
                     values[p.name].append(np.frombuffer(buf, scalars[p.name], k, offset))
                     lengths[p.name].append(k)
@@ -225,6 +252,9 @@ def _read_binary(path, buf: bytes, body: int, fmt: str, elements: list[PlyElemen
         else:
             data[element.name], used = _read_binary_list_element(path, buf, offset, element, order)
             offset += used
+    if buf[offset:].strip(b" \t\r\n\x00"):
+        _fail(path, f"{len(buf) - offset} bytes follow the last element: the header's counts do not match "
+                    "the data; the file is damaged")
     return data
 
 
@@ -244,10 +274,27 @@ def _read_ascii(path, buf: bytes, body: int, elements: list[PlyElement]) -> dict
             continue
         if all(p.count_type is None for p in element.properties):
             table = _ascii_table(path, chunk, len(element.properties), element.name)
-            data[element.name] = {p.name: table[:, i].astype(p.dtype) for i, p in enumerate(element.properties)}
+            data[element.name] = {p.name: _typed(path, table[:, i], p.dtype, element.name, p.name)
+                                  for i, p in enumerate(element.properties)}
         else:
             data[element.name] = _ascii_list_element(path, chunk, element)
+    extra = sum(1 for ln in lines[row:] if ln.strip())
+    if extra:
+        _fail(path, f"{extra} lines follow the last element: the header's counts do not match the data; "
+                    "the file is damaged")
     return data
+
+
+def _typed(path, values: np.ndarray, dtype: str, element: str, prop: str) -> np.ndarray:
+    """ascii values (float64) as the declared type; for integer types each must be whole and in range."""
+    if dtype[0] in "iu":
+        info = np.iinfo(dtype)
+        with np.errstate(invalid="ignore"):
+            bad = ~((values == np.round(values)) & (values >= info.min) & (values <= info.max))
+        if bad.any():
+            _fail(path, f"PLY element '{element}' property '{prop}' holds {values[bad][0]:g}, which is not a "
+                        f"{_type_name(dtype)} ({info.min}..{info.max}); the file is damaged")
+    return values.astype(dtype)
 
 
 def _ascii_table(path, chunk: list[bytes], width: int, name: str) -> np.ndarray:
@@ -275,18 +322,27 @@ def _ascii_list_element(path, chunk: list[bytes], element: PlyElement) -> dict:
             out, col = {}, 0
             for p in props:
                 if p.count_type is None:
-                    out[p.name] = table[:, col].astype(p.dtype)
+                    out[p.name] = _typed(path, table[:, col], p.dtype, element.name, p.name)
                     col += 1
                     continue
-                k = int(table[0, col]) if col < table.shape[1] else -1
-                if k < 0 or not (table[:, col] == k).all():
+                if col >= table.shape[1] or not (table[:, col] == table[0, col]).all():
                     break
-                out[p.name] = (table[:, col].astype(np.int64), table[:, col + 1:col + 1 + k].astype(p.dtype))
+                k = _ascii_length(path, table[0, col], p.count_type, element.name)
+                indices = _typed(path, table[:, col + 1:col + 1 + k], p.dtype, element.name, p.name)
+                out[p.name] = (np.full(len(table), k), indices)
                 col += 1 + k
             else:
                 if col == table.shape[1]:
                     return out
     return _ascii_list_general(path, chunk, element)
+
+
+def _ascii_length(path, value: float, count_type: str, element: str) -> int:
+    """A list length read as text: a whole, non-negative number of the declared type."""
+    k = _typed(path, np.array([value]), count_type, element, "list length")[0]
+    if k < 0:
+        _fail(path, f"PLY element '{element}' has a list of negative length {k}; the file is damaged")
+    return int(k)
 
 
 def _ascii_list_general(path, chunk: list[bytes], element: PlyElement) -> dict:
@@ -303,7 +359,7 @@ def _ascii_list_general(path, chunk: list[bytes], element: PlyElement) -> dict:
                     out[p.name].append(float(tok[col]))
                     col += 1
                 else:
-                    k = int(tok[col])
+                    k = _ascii_length(path, float(tok[col]), p.count_type, element.name)
                     if col + 1 + k > len(tok):
                         raise IndexError
                     out[p.name].extend(float(t) for t in tok[col + 1:col + 1 + k])
@@ -311,8 +367,10 @@ def _ascii_list_general(path, chunk: list[bytes], element: PlyElement) -> dict:
                     col += 1 + k
     except (IndexError, ValueError):
         _fail(path, f"PLY element '{element.name}' has a short or non-numeric row; the file is damaged")
-    return {p.name: ((np.asarray(lens[p.name]), np.asarray(out[p.name]).astype(p.dtype)) if p.count_type
-                     else np.asarray(out[p.name])) for p in props}
+    return {p.name: ((np.asarray(lens[p.name], dtype=np.int64),
+                      _typed(path, np.asarray(out[p.name], dtype=np.float64), p.dtype, element.name, p.name))
+                     if p.count_type else _typed(path, np.asarray(out[p.name]), p.dtype, element.name, p.name))
+            for p in props}
 
 
 def read_ply(path: str | Path) -> PlyData:
@@ -324,10 +382,12 @@ def read_ply(path: str | Path) -> PlyData:
         raise UnderclothError(f"{path}: cannot read the file ({exc.strerror})") from exc
     fmt, elements, body = _parse_header(path, buf)
     vertex, face = _check_elements(path, elements)
-    if fmt == "ascii":
-        data = _read_ascii(path, buf, body, elements)
-    else:
-        data = _read_binary(path, buf, body, fmt, elements)
+    try:
+        data = (_read_ascii(path, buf, body, elements) if fmt == "ascii"
+                else _read_binary(path, buf, body, fmt, elements))
+    except (ValueError, IndexError, TypeError, OverflowError, MemoryError) as exc:  # none known; a safety net
+        raise UnderclothError(f"{path}: damaged PLY file ({type(exc).__name__}: {exc}); re-export or re-copy "
+                              "the scan") from exc
     faces = None
     if face is not None:
         name = next(p.name for p in face.properties if p.name in FACE_LIST_NAMES)
