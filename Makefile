@@ -6,12 +6,12 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= out
 
-.PHONY: demo test bench setup system-deps
+.PHONY: demo test bench setup system-deps browser
 
 demo: setup
 	$(BIN)/undercloth demo --out $(OUT)/demo
 
-test: setup
+test: setup browser
 	$(BIN)/python -m pytest -q tests
 
 bench: setup
@@ -29,6 +29,17 @@ system-deps:
 	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q$$missing; \
 	  else \
 	    echo "undercloth needs the Debian packages:$$missing. Run: sudo apt-get install -y$$missing" >&2; exit 1; \
+	  fi; \
+	fi
+
+# The test of report.html opens it in headless Chromium (Debian's package).
+browser:
+	@if ! command -v chromium >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing system packages: chromium"; \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; \
+	  else \
+	    echo "the browser test of report.html needs Debian's chromium and is skipped without it. Run: sudo apt-get install -y chromium" >&2; \
 	  fi; \
 	fi
 

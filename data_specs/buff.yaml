@@ -95,6 +95,7 @@ eval:
   subject_order: ["00005", "00096", "00032", "00057", "03223", "00114"]
   bidirectional: true
   units_out: mm
+  heatmap_max_mm: 10
   paper:
     detailed: {tilt_twist_left: 2.40, hips: 2.55, shoulders_mill: 2.55}
     all_cloth: {tilt_twist_left: 2.90, hips: 3.05, shoulders_mill: 3.01}

@@ -24,6 +24,7 @@ eval:
   metric: landmark_to_body
   bidirectional: false
   units_out: mm
+  heatmap_max_mm: 30
   correspondence_sets: 10
   landmark_thresholds_mm: [0, 5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
   paper: {}

@@ -160,6 +160,7 @@ keys:
       correspondence_sets: {type: int, min: 1, doc: marker-to-vertex correspondences computed in this many frames}
       subject_order: {type: list, items: {type: str}, doc: subject columns of the results table in this order (others follow sorted)}
       landmark_thresholds_mm: {type: list, items: {type: number}, doc: x axis of the landmark accuracy curve}
+      heatmap_max_mm: {type: number, min: 0, doc: top of the heat maps' and 3D viewer's colour scale (mm), the same in every report; larger distances show in the overflow colour (without it the 95th percentile of the errors shown)}
       paper:
         type: map
         doc: published averages per method (mm) for comparison, method -> action -> value

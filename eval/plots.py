@@ -14,6 +14,9 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 from eval.buff import SequenceErrors, Table  # noqa: E402
 from toolkit.io_atomic import atomic_path  # noqa: E402
 
+DIRECTION_NAMES = {"forward": "ground truth to estimate", "reverse": "estimate to ground truth",
+                   "symmetric": "both ways"}
+
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Write a figure to PNG atomically and close it."""
@@ -36,15 +39,17 @@ def _finish(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:
 
 def plot_frame_errors(records: list[SequenceErrors], path: str | Path, title: str = "",
                       direction: str = "forward") -> Path:
-    """Per-frame mean error (mm) against frame number, one line per method of one sequence."""
+    """Per-frame mean error (mm) against frame number, one line per method of one sequence through the frames it
+    has a body for (markers on each when there are few)."""
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for r in records:
         y = r.frame_values(direction)
-        ax.plot(r.frames, y, marker="o" if len(r.frames) < 30 else None, ms=3,
+        ok = np.isfinite(y)
+        ax.plot(np.asarray(r.frames)[ok], y[ok], marker="o" if ok.sum() < 40 else None, ms=3,
                 label=f"{r.method} ({r.mean(direction):.2f} mm)")
     ax.set_ylim(bottom=0)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    return _finish(fig, ax, path, "frame", "mean error (mm)", title)
+    return _finish(fig, ax, path, "frame", f"mean distance, {DIRECTION_NAMES[direction]} (mm)", title)
 
 
 def plot_landmark_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str = "") -> Path:

@@ -1,7 +1,8 @@
 """`undercloth eval`: evaluate every method folder found in results folders against a dataset's ground truth and write a report.
 
 The report folder holds `report.md` (tables, plots, heat maps, timings per
-stage, machine and version info), `results.json` (every number), the BUFF
+stage, machine and version info), `report.html` (the same in one self-contained
+page, with a 3D viewer per sequence), `results.json` (every number), the BUFF
 table as Markdown and CSV, and `plots/` and `heatmaps/` PNGs.
 """
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from eval import plots
 from eval.buff import BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, read_body, table_csv, table_markdown
+from eval.html_report import write_html_report
 from eval.inria import LandmarkErrors, cumulative_curve, evaluate_inria, marker_table
 from eval.layout import MethodSource, discover_methods, parse_results_arg, select_methods, sort_methods
 from eval.metrics import MM_PER_M, surface_error
@@ -28,6 +30,9 @@ from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.io_atomic import atomic_path, write_json
 
+TIMINGS_NOTE = ("Each stage's time is from the run that computed it (a stage reused from an earlier run keeps "
+                "that run's time); total is their sum; this_run is the wall time of the last `undercloth fit` on the "
+                "sequence, less than total when it reused stages.")
 VERSIONED = ("undercloth", "numpy", "scipy", "open3d-cpu", "open3d", "matplotlib", "scikit-learn", "potpourri3d")
 
 
@@ -42,6 +47,7 @@ class Protocol:
     correspondence_sets: int = 10
     curve_max_mm: float | None = None
     registration_is_body: bool = False
+    heatmap_max_mm: float | None = None
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @classmethod
@@ -56,7 +62,7 @@ class Protocol:
                    garment_names={k: str(v) for k, v in garments.items()},
                    correspondence_sets=int(ev.get("correspondence_sets", 10)),
                    curve_max_mm=float(max(thresholds)) if thresholds else None, paper=ev.get("paper") or {},
-                   registration_is_body=not spec.get("colour", True))
+                   registration_is_body=not spec.get("colour", True), heatmap_max_mm=ev.get("heatmap_max_mm"))
 
     def paper_markdown(self) -> str:
         """The published per-motion averages as a Markdown table ('' when the spec has none)."""
@@ -149,8 +155,10 @@ def heatmap_frame(records: list[SequenceErrors]) -> int | None:
     return common[len(common) // 2] if common else None
 
 
-def render_heatmaps(ds: Dataset, methods: list[MethodSource], records: list[SequenceErrors], path: Path) -> Path | None:
-    """Figure 2 style PNG for one sequence: ground truth beside every method's body coloured by its error (mm)."""
+def render_heatmaps(ds: Dataset, methods: list[MethodSource], records: list[SequenceErrors], path: Path,
+                    vmax_mm: float | None) -> Path | None:
+    """Figure 2 style PNG for one sequence: ground truth beside every method's body coloured by its error (mm) on
+    [0, vmax_mm] (None: from the errors shown)."""
     from eval.render import HeatPanel, heatmap_figure
 
     frame = heatmap_frame(records)
@@ -163,7 +171,20 @@ def render_heatmaps(ds: Dataset, methods: list[MethodSource], records: list[Sequ
     for r in records:
         V, F = read_body(by_name[r.method].frame_path(subject, seq, frame), ds.scale)
         panels.append(HeatPanel(r.method, V, F, surface_error(gt_V, gt_F, V, F).est_to_gt * MM_PER_M))
-    return heatmap_figure(panels, path, title=f"{subject} {seq} frame {frame}")
+    note = (f"Frame {frame}: the middle one of the frames every method has a body for.\nColour: each body vertex's "
+            "distance to the ground-truth surface in this frame (magenta: beyond the scale),\nso a panel's mean "
+            "differs from the table's, which is ground truth to estimate over all frames.")
+    return heatmap_figure(panels, path, vmax_mm, title=f"{subject} {seq} frame {frame}", note=note)
+
+
+def unposed_note(res: BuffResults) -> str:
+    """Why methods show "–" in the unposed table ('' when every method has unposed errors)."""
+    without = [m for m in res.methods if not any(u is not None for r in res.sequences if r.method == m
+                                                 for u in r.unposed)]
+    if not without:
+        return ""
+    return (f"{', '.join(without)}: – because their bodies have no skinning beside them (a `.npz` with "
+            "`vertex_transforms`, or pose, trans, beta and T_Est of the run's model), so they cannot be unposed.\n")
 
 
 def _md_image(report_dir: Path, path: Path, alt: str) -> str:
@@ -195,7 +216,7 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
     if unposed:
         lines += ["Unposed: each estimate unposed with its own skinning against the ground truth in the zero pose "
                   "(the frame's body unposed, or the subject's minimal body). Pose errors drop out; what a free-form "
-                  "template absorbed of them stays.", "", md["unposed"], ""]
+                  "template absorbed of them stays.", "", md["unposed"], unposed_note(res), ""]
     bars = plots.plot_table_bars(tables["forward"], report_dir / "plots" / "buff_table.png", proto.garment_names)
     lines += [_md_image(report_dir, bars, "BUFF table as bars"), ""]
     groups: dict[tuple[str, str], list[SequenceErrors]] = {}
@@ -203,13 +224,15 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
         groups.setdefault((s.subject, s.seq), []).append(s)
     lines += ["### Per sequence", ""]
     for (subject, seq), recs in sorted(groups.items()):
-        p = plots.plot_frame_errors(recs, report_dir / "plots" / f"frames_{subject}_{seq}.png", f"{subject} {seq}")
+        p = plots.plot_frame_errors(recs, report_dir / "plots" / f"frames_{subject}_{seq}.png",
+                                    f"{subject} {seq}: error per frame")
         lines += [f"#### {subject} {seq}", "", _md_image(report_dir, p, f"error per frame {subject} {seq}"), ""]
         for r in recs:
             if r.missing:
                 lines.append(f"- {r.method}: no body for {len(r.missing)} of {len(r.frames)} ground-truth frames")
         if heatmaps:
-            h = render_heatmaps(ds, methods, recs, report_dir / "heatmaps" / f"{subject}_{seq}.png")
+            h = render_heatmaps(ds, methods, recs, report_dir / "heatmaps" / f"{subject}_{seq}.png",
+                                proto.heatmap_max_mm)
             if h is not None:
                 lines += ["", _md_image(report_dir, h, f"heat maps {subject} {seq}")]
         lines.append("")
@@ -287,9 +310,10 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
     timings = read_timings(methods, seqs)
     doc["timings"] = timings
     if timings:
-        lines += ["## Timings per stage (s)", "", timings_markdown(timings)]
+        lines += ["## Timings per stage (s)", "", timings_markdown(timings), TIMINGS_NOTE, ""]
     lines += machine_markdown(info)
     write_json(report_dir / "results.json", json_ready(doc))
     with atomic_path(report_dir / "report.md") as tmp:
         tmp.write_text("\n".join(lines))
+    write_html_report(report_dir, ds, methods, buff.sequences, proto.heatmap_max_mm)
     return report_dir

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit.render import label_colors, render_mesh, save_png, scalar_colors, tile
+from toolkit.render import label_colors, label_legend, render_mesh, save_panels, scalar_colors
 
 
 def _box(lo, hi):
@@ -38,16 +38,19 @@ def test_views_differ_and_back_shows_other_side():
     assert (side.min(axis=2) < 250).sum() < (front.min(axis=2) < 250).sum(), "the box is thinner from the side"
 
 
-def test_colour_maps_tile_and_png(tmp_path):
-    c = scalar_colors(np.array([0.0, 0.5, 1.0, np.nan]), 0, 1)
-    assert c.shape == (4, 3) and not np.allclose(c[0], c[2]) and np.allclose(c[3], 0.6)
+def test_colour_maps_and_labelled_panels(tmp_path):
+    c = scalar_colors(np.array([0.0, 0.5, 1.0, np.nan, 2.0]), 0, 1, over_color=(1.0, 0.0, 1.0))
+    assert c.shape == (5, 3) and not np.allclose(c[0], c[2]) and np.allclose(c[3], 0.6)
+    assert np.allclose(c[4], [1, 0, 1]) and not np.allclose(c[2], [1, 0, 1]), "only values above vmax overflow"
     assert label_colors(np.array([0, 1, 2, 3])).shape == (4, 3)
-    a = np.zeros((10, 5, 3), np.uint8)
-    b = np.full((6, 7, 3), 9, np.uint8)
-    t = tile([a, b], gap=2)
-    assert t.shape == (10, 14, 3) and t[0, 8, 0] == 9 and t[8, 8, 0] == 255
+    V, F = _box([-0.2, 0.0, -0.1], [0.2, 1.7, 0.1])
+    image = render_mesh(V, F, None, 100)
+    legend = label_legend(["skin", "upper"])
+    assert [n for n, _ in legend] == ["skin", "upper"] and np.allclose(legend[1][1], label_colors(np.array([1]))[0])
     from matplotlib.image import imread
 
-    p = save_png(tmp_path / "x.png", t)
-    back = imread(p)
-    assert back.shape[:2] == (10, 14)
+    png = imread(save_panels(tmp_path / "x.png", [("a", image), ("b", image)], "title", legend))[..., :3]
+    assert png.shape[0] > 100 and png.shape[1] > 150
+    skin = np.all(np.abs(png - legend[0][1]) < 0.02, axis=2)
+    assert skin.any() and np.flatnonzero(skin.any(axis=1)).min() > 0.8 * png.shape[0], "the legend is at the bottom"
+    assert not list(tmp_path.glob(".*part"))

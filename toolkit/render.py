@@ -91,8 +91,9 @@ def render_mesh(V: np.ndarray, F: np.ndarray, vertex_colors: np.ndarray | None =
 
 
 def scalar_colors(values: np.ndarray, vmin: float | None = None, vmax: float | None = None,
-                  cmap: str = "viridis", nan_color=(0.6, 0.6, 0.6)) -> np.ndarray:
-    """Per-vertex colours (N, 3) in [0, 1] mapping values (N,) through a matplotlib colour map."""
+                  cmap: str = "viridis", nan_color=(0.6, 0.6, 0.6), over_color=None) -> np.ndarray:
+    """Per-vertex colours (N, 3) in [0, 1] mapping values (N,) through a matplotlib colour map; values above vmax
+    in over_color when given (else the map's top colour)."""
     from matplotlib import colormaps
 
     values = np.asarray(values, dtype=np.float64)
@@ -102,6 +103,8 @@ def scalar_colors(values: np.ndarray, vmin: float | None = None, vmax: float | N
     x = np.clip((values - lo) / max(hi - lo, 1e-12), 0, 1)
     out = colormaps[cmap](np.where(finite, x, 0.0))[:, :3]
     out[~finite] = nan_color
+    if over_color is not None:
+        out[finite & (values > hi)] = over_color
     return out
 
 
@@ -113,30 +116,42 @@ def label_colors(labels: np.ndarray, palette=None) -> np.ndarray:
     return pal[np.asarray(labels, dtype=np.int64) % pal.shape[0]]
 
 
-def tile(images: list[np.ndarray], gap: int = 4, background=BACKGROUND) -> np.ndarray:
-    """Place (H, W_i, 3) uint8 images side by side (heights padded to the tallest)."""
-    h = max(im.shape[0] for im in images)
-    fill = (np.asarray(background) * 255).astype(np.uint8)
-    parts = []
-    for i, im in enumerate(images):
-        pad = np.empty((h, im.shape[1], 3), np.uint8)
-        pad[:] = fill
-        pad[:im.shape[0]] = im
-        parts.append(pad)
-        if i + 1 < len(images):
-            g = np.empty((h, gap, 3), np.uint8)
-            g[:] = fill
-            parts.append(g)
-    return np.concatenate(parts, axis=1)
+def label_legend(names) -> list[tuple[str, tuple]]:
+    """(name, rgb in [0, 1]) of label 0, 1, ... for a picture's legend, in label_colors' palette."""
+    return [(str(n), tuple(label_colors(np.array([i]))[0])) for i, n in enumerate(names)]
 
 
-def save_png(path: str | Path, image: np.ndarray) -> Path:
-    """Write an (H, W, 3) uint8 image as PNG, atomically; returns the path."""
-    from matplotlib.image import imsave
+def crop_to_content(image: np.ndarray, margin: int = 4) -> np.ndarray:
+    """The (H, W, 3) uint8 image cut to the box around its non-white pixels, plus a margin."""
+    ink = np.any(image < 250, axis=2)
+    if not ink.any():
+        return image
+    rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    return image[max(rows[0] - margin, 0):rows[-1] + margin + 1, max(cols[0] - margin, 0):cols[-1] + margin + 1]
+
+
+def save_panels(path: str | Path, panels: list[tuple[str, np.ndarray]], title: str,
+                legend: list[tuple[str, tuple]] | None = None, columns: int | None = None) -> Path:
+    """Write a PNG of rendered images in a grid, atomically: panels [(name, (H, W, 3) uint8)] each under its name,
+    the title above and, when given, a colour legend [(name, rgb in [0, 1])] below; returns the path."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
 
     from toolkit.io_atomic import atomic_path
 
+    cols = columns or len(panels)
+    rows = -(-len(panels) // cols)
+    fig = Figure(figsize=(2.4 * cols, 3.3 * rows + 0.5))
+    for n, (name, image) in enumerate(panels):
+        ax = fig.add_subplot(rows, cols, n + 1)
+        ax.imshow(crop_to_content(image))
+        ax.set_title(name, fontsize=9)
+        ax.set_axis_off()
+    fig.suptitle(title, fontsize=11)
+    if legend:
+        fig.legend(handles=[Patch(color=c, label=name) for name, c in legend], loc="lower center",
+                   ncol=len(legend), fontsize=9, frameon=False, bbox_to_anchor=(0.5, -0.01))
     path = Path(path)
     with atomic_path(path) as tmp:
-        imsave(tmp, np.asarray(image, dtype=np.uint8), format="png")
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
     return path

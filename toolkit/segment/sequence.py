@@ -50,17 +50,18 @@ def registered_template(fits_dir: Path, stem: str, frame: int, n_vertices: int, 
     return V * scale
 
 
-def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray, scan=None,
+def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray, title: str, scan=None,
             point_labels: np.ndarray | None = None) -> None:
     """Write a PNG of the template V (N, 3), F coloured by vertex_labels (N,), front and back, and beside it
-    the scan (when it is a mesh) in its own colours and coloured by point_labels (P,)."""
-    from toolkit.render import label_colors, render_mesh, save_png, tile
+    the scan (when it is a mesh) in its own colours and coloured by point_labels (P,), with a label legend."""
+    from toolkit.render import label_colors, label_legend, render_mesh, save_panels
 
-    views = [render_mesh(V, F, label_colors(vertex_labels), size=480, view=v) for v in ("front", "back")]
+    panels = [(f"registered template\nlabels, {v}", render_mesh(V, F, label_colors(vertex_labels), size=480, view=v))
+              for v in ("front", "back")]
     if scan is not None and scan.faces is not None and point_labels is not None:
-        views += [render_mesh(scan.points, scan.faces, scan.colors, size=480),
-                  render_mesh(scan.points, scan.faces, label_colors(point_labels), size=480)]
-    save_png(path, tile(views))
+        panels += [("scan\nits colours", render_mesh(scan.points, scan.faces, scan.colors, size=480)),
+                   ("scan\nlabels", render_mesh(scan.points, scan.faces, label_colors(point_labels), size=480))]
+    save_panels(path, panels, title, label_legend(CLASS_NAMES))
 
 
 def sequence_appearance(seq, fits_dir: Path, out_dir: Path, model, spec: dict, frame: int) -> Appearance | None:
@@ -119,7 +120,9 @@ def segment_and_write(seq, frame: int, fits_dir: Path, out_dir: Path, model, spe
     write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
     write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
     if with_preview:
-        preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels, scan, seg.point_labels)
+        title = (f"{seq.subject}/{seq.name} frame {frame}: skin / cloth segmentation"
+                 + (" (all cloth)" if all_cloth else ""))
+        preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels, title, scan, seg.point_labels)
     counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
     return {"seconds": time.perf_counter() - t0, "points": dict(zip(CLASS_NAMES, map(int, counts)))}
 

@@ -1,5 +1,5 @@
 """Preview pictures of a synthetic frame: the scan (its colours, or grey), the ground-truth body and
-the ground-truth labels, side by side, from the front and the back."""
+the ground-truth labels, side by side, from the front and the back, with a label legend."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UnderclothError
-from toolkit.render import label_colors, render_mesh, save_png, tile
+from toolkit.render import label_colors, label_legend, render_mesh, save_panels
 
 
 def frame_files(root: Path, subject: str | None, sequence: str | None, frame: int | None) -> dict:
@@ -31,13 +31,14 @@ def frame_files(root: Path, subject: str | None, sequence: str | None, frame: in
         raise UnderclothError(f"{seq_root / subject / sequence}: frame {num} not found (have {nums[0]}..{nums[-1]})")
     gt = root / "ground_truth" / subject / sequence
     return {"scan": seq_root / subject / sequence / f"{sequence}.{num}.ply", "body": gt / f"{sequence}.{num}.ply",
-            "labels": gt / f"labels.{num}.npy", "name": f"{subject}/{sequence}.{num}"}
+            "labels": gt / f"labels.{num}.npy", "subject": subject, "sequence": sequence, "frame": int(num)}
 
 
 def preview_frame(root: str | Path, out: str | Path, subject: str | None = None, sequence: str | None = None,
                   frame: int | None = None, size: int = 560) -> Path:
     """Render scan, ground-truth body and labels of one frame (front row, back row) to a PNG."""
     from toolkit.scan import read_ply
+    from toolkit.segment.appearance import CLASS_NAMES
 
     files = frame_files(Path(root), subject, sequence, frame)
     ply = read_ply(files["scan"])
@@ -47,12 +48,12 @@ def preview_frame(root: str | Path, out: str | Path, subject: str | None = None,
               if "red" in ply.vertex else None)
     body = read_ply(files["body"])
     BV = np.stack([body.vertex[a].astype(np.float64) for a in "xyz"], axis=1)
-    rows = []
+    labels = np.load(files["labels"]) if files["labels"].exists() else None
+    panels = []
     for view in ("front", "back"):
-        ims = [render_mesh(V, F, colors, size, view), render_mesh(BV, body.faces, None, size, view)]
-        if files["labels"].exists():
-            ims.append(render_mesh(V, F, label_colors(np.load(files["labels"])), size, view))
-        rows.append(tile(ims))
-    width = max(r.shape[1] for r in rows)
-    image = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows])
-    return save_png(out, image)
+        panels += [(f"scan, {view}", render_mesh(V, F, colors, size, view)),
+                   (f"ground-truth body, {view}", render_mesh(BV, body.faces, None, size, view))]
+        if labels is not None:
+            panels.append((f"ground-truth labels, {view}", render_mesh(V, F, label_colors(labels), size, view)))
+    return save_panels(out, panels, f"{files['subject']}/{files['sequence']} frame {files['frame']}: scan and its exact ground truth",
+                       label_legend(CLASS_NAMES) if labels is not None else None, columns=len(panels) // 2)
