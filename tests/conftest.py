@@ -165,6 +165,26 @@ def buff_layout():
     return BuffLayout()
 
 
+def _perturbed_copies(root, out, offsets_mm):
+    """Write each ground-truth body of the dataset at root pushed out along its normals by offsets_mm[method] as
+    that method's result under out."""
+    from toolkit.datasets import Dataset
+    from toolkit.scan import read_mesh
+
+    for seq in Dataset(root).sequences():
+        for f in seq.frames:
+            path = seq.gt_body_path(f)
+            V, F = read_mesh(path)
+            for method, off in offsets_mm.items():
+                write_ply(out / seq.subject / seq.name / method / path.name, V + off * vertex_normals(V, F), F)
+
+
+@pytest.fixture(scope="session")
+def perturbed_copies():
+    """f(root, out, {method: offset in the dataset's units}): ground truth pushed out along its normals as methods."""
+    return _perturbed_copies
+
+
 MARKER_VERTS = np.array([5, 100, 333, 600, 777])
 
 

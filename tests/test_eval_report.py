@@ -61,22 +61,8 @@ def test_eval_inria_report(tmp_path, write_inria):
     assert curve["share"][-1] == 1.0
 
 
-def perturbed_copies(root, out, offsets_mm):
-    """Write each ground-truth body pushed out along its normals by offsets_mm[method] as that method's result."""
-    from toolkit.datasets import Dataset
-    from toolkit.geometry import vertex_normals
-    from toolkit.scan import read_mesh, write_ply
-
-    for seq in Dataset(root).sequences():
-        for f in seq.frames:
-            path = seq.gt_body_path(f)
-            V, F = read_mesh(path)
-            for method, off in offsets_mm.items():
-                write_ply(out / seq.subject / seq.name / method / path.name, V + off * vertex_normals(V, F), F)
-
-
 @pytest.mark.slow
-def test_eval_on_generated_data(tmp_path):
+def test_eval_on_generated_data(tmp_path, perturbed_copies):
     """The generator's BUFF- and INRIA-like layouts, with ground truth copies as methods, through `undercloth eval`."""
     from toolkit.synth.generate import SynthConfig, generate
 

@@ -8,7 +8,6 @@ import pytest
 from matplotlib.image import imread
 
 import chromium
-from test_eval_report import perturbed_copies
 from toolkit.cli import main
 
 pytestmark = pytest.mark.skipif(chromium.binary() is None,
@@ -40,7 +39,7 @@ return {plots: out, external, images, height: document.body.scrollHeight};
 
 
 @pytest.mark.slow
-def test_report_html_draws_the_viewer_in_chromium(tmp_path):
+def test_report_html_draws_the_viewer_in_chromium(tmp_path, perturbed_copies):
     from toolkit.synth.generate import SynthConfig, generate
 
     root, out, rep = tmp_path / "data", tmp_path / "out", tmp_path / "report"
