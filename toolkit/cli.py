@@ -169,7 +169,8 @@ def _add_synth(sub):
     p.add_argument("--kind", choices=["buff", "inria"], default="buff", help="dataset kind (default buff)")
     p.add_argument("--subjects", type=int, default=1, help="number of subjects (genders alternate; default 1)")
     p.add_argument("--garments", nargs="+", metavar="CODE",
-                   help="garment codes (buff: shortlong shortshort; inria: wide layered; default: the kind's)")
+                   help="garment codes (buff: shortlong shortshort; inria: wide layered; either: minimal (no "
+                        "clothing), underwear; default: the kind's)")
     p.add_argument("--actions", nargs="+", metavar="NAME", help="actions (default: the kind's three)")
     length = p.add_mutually_exclusive_group()
     length.add_argument("--frames", type=int, help="frames per sequence")
@@ -178,6 +179,9 @@ def _add_synth(sub):
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--skin-like", choices=["auto", "all", "none"], default="auto",
                    help="upper garment coloured like skin (hard case): every third subject (auto), all, none")
+    p.add_argument("--subject-model", choices=["in_model", "out_of_model"], default="in_model",
+                   help="in_model: shape and skinning of the fitting model; out_of_model: personal shape outside "
+                        "its shape space (belly, muscles, broad field), posed by another rig (default in_model)")
     p.add_argument("--noise-mm", type=float, default=1.0, help="scanner noise sigma along the normal (default 1 mm)")
     p.add_argument("--workers", type=int, help="processes making frames (default: the cores, fewer for small "
                                                "jobs; the output does not depend on it)")
@@ -199,7 +203,7 @@ def _run_synth(args) -> int:
         cfg = SynthConfig(out=out, kind=args.kind, subjects=args.subjects, garments=args.garments,
                           actions=args.actions, frames=args.frames, seconds=args.seconds,
                           resolution=args.resolution, seed=args.seed, skin_like=args.skin_like,
-                          noise_mm=args.noise_mm, workers=args.workers)
+                          noise_mm=args.noise_mm, workers=args.workers, subject_model=args.subject_model)
         for s in generate(cfg):
             print(f"{s['subject']}/{s['sequence']}: {s['frames']} frames, {s['scan_vertices_mean']:.0f} scan "
                   f"vertices on average ({s['scan_vertices_min']}-{s['scan_vertices_max']}), {s['seconds']:.1f} s")

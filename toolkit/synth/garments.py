@@ -4,6 +4,8 @@ wrinkles that change over time and lag the motion, and tubes (skirts, coat tails
 the legs.
 
 Labels: 0 skin, 1 upper garment, 2 lower garment, 3 further garments (socks, a second layer).
+Codes beyond the kinds' own (MINIMAL): `minimal` (no clothing) and `underwear` (briefs and ankle
+socks, a bra for women).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from toolkit.synth.motion import J
 from toolkit.synth.subject import Rig, Subject
 
 GARMENTS = {"buff": ("shortlong", "shortshort"), "inria": ("wide", "layered")}
+MINIMAL = ("minimal", "underwear")
 MIN_THICKNESS_M = 0.003
 LAYER_GAP_M = 0.004
 LAG_TAU_S = 0.06
@@ -122,6 +125,21 @@ def trousers_region(rig: Rig, leg_end: float) -> np.ndarray:
     return ~rig.head & ~_known(rig.arm_u) & (y < _waist_y(rig)) & (~leg | _below(rig.leg_u, leg_end))
 
 
+def briefs_region(rig: Rig, rise: float, leg_end: float) -> np.ndarray:
+    """Hips from `rise` m above the pelvis joint down to leg coordinate `leg_end` (0.1: the groin)."""
+    y = rig.rest[:, 1]
+    leg = _known(rig.leg_u)
+    return (~rig.head & ~_known(rig.arm_u) & (y < rig.joints[J["pelvis"], 1] + rise)
+            & (~leg | _below(rig.leg_u, leg_end)))
+
+
+def bra_region(rig: Rig) -> np.ndarray:
+    """A band around the chest between the armpits' height and 12 cm below, no sleeves."""
+    y = rig.rest[:, 1]
+    top = rig.joints[J["spine3"], 1] + 0.04
+    return ~rig.head & ~_known(rig.arm_u) & (y < top) & (y > top - 0.12)
+
+
 def socks_region(rig: Rig, start: float) -> np.ndarray:
     """Feet and calves below leg coordinate `start`."""
     return _above(rig.leg_u, start)
@@ -177,7 +195,15 @@ def _pieces(code: str, rig: Rig, subject: Subject, rng: np.random.Generator,
         t, lo = piece_thickness(rig, mask, edge, loose, ramp, rng, tight_above)
         return Piece(name, label, mask, t, lo, col() if hsv is None else hsv, stripes)
 
+    if code == "minimal":
+        return [], []
     upper_hsv = col(skin_like)
+    if code == "underwear":
+        pieces = [piece("briefs", 2, briefs_region(rig, 0.06, 0.12), 0.002, 0.003, ramp=0.03),
+                  piece("socks", 3, socks_region(rig, 1.75), 0.002, 0.002, ramp=0.03)]
+        if subject.gender == "female":
+            pieces.insert(1, piece("bra", 1, bra_region(rig), 0.002, 0.004, ramp=0.03, hsv=upper_hsv))
+        return pieces, []
     if code == "shortlong":
         trousers = trousers_region(rig, 1.93)
         return [piece("trousers", 2, trousers, 0.003, 0.012 + 0.012 * calf),
@@ -210,7 +236,7 @@ def _pieces(code: str, rig: Rig, subject: Subject, rng: np.random.Generator,
                 piece("tshirt", 1, shirt_region(rig, 0.45, 0.05), 0.004, 0.014, hsv=upper_hsv),
                 piece("coat", 3, coat, 0.008, np.where(_known(rig.arm_u), 0.03, 0.035), hsv=tails.hsv)], [tails]
     raise ValueError(f"unknown synthetic garment {code!r}; choose from "
-                     f"{', '.join(GARMENTS['buff'] + GARMENTS['inria'])}")
+                     f"{', '.join(GARMENTS['buff'] + GARMENTS['inria'] + MINIMAL)}")
 
 
 def make_outfit(code: str, rig: Rig, subject: Subject, rng: np.random.Generator, skin_like: bool = False) -> Outfit:

@@ -19,15 +19,14 @@ from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from toolkit.body.lbs import pose_body
 from toolkit.body.model import BodyModel, load_model
 from toolkit.errors import UnderclothError
 from toolkit.io_atomic import write_json, write_npy, write_npz
-from toolkit.synth.garments import GARMENTS, LAG_TAU_S, Outfit, clothed_surface, make_outfit
+from toolkit.synth.garments import GARMENTS, LAG_TAU_S, MINIMAL, Outfit, clothed_surface, make_outfit
 from toolkit.synth.markers import occlusion_mask, place_markers
 from toolkit.synth.motion import ACTIONS, J, action_trajectory
 from toolkit.synth.scanner import HoleModel, ScannerSettings, hole_model, ring_cameras, scan
-from toolkit.synth.subject import Rig, Subject, build_rig, make_subject
+from toolkit.synth.subject import SUBJECT_MODELS, Rig, Subject, build_rig, make_subject
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +48,9 @@ class SynthConfig:
     frames None = seconds x fps (fps and units from the data spec); resolution = target scan
     vertices; skin_like: 'auto' (every third subject's upper garment has a skin-like colour), 'all'
     or 'none'; models: gender -> model name or path; workers: processes making frames (None = the
-    cores this process may use, fewer for small jobs; the output does not depend on it)."""
+    cores this process may use, fewer for small jobs; the output does not depend on it);
+    subject_model: 'in_model' (shape and skinning of the fitting model) or 'out_of_model' (a personal
+    shape outside its shape space, posed by another rig: see toolkit.synth.subject)."""
 
     out: Path
     kind: str = "buff"
@@ -65,18 +66,22 @@ class SynthConfig:
     start_frame: int = 1
     models: dict = field(default_factory=dict)
     workers: int | None = None
+    subject_model: str = "in_model"
 
 
 def _check(cfg: SynthConfig) -> None:
     if cfg.kind not in KINDS:
         raise UnderclothError(f"{cfg.out}: unknown dataset kind {cfg.kind!r}; use buff or inria")
-    known_g = GARMENTS["buff"] + GARMENTS["inria"]
+    known_g = GARMENTS["buff"] + GARMENTS["inria"] + MINIMAL
     for g in cfg.garments or ():
         if g not in known_g:
             raise UnderclothError(f"{cfg.out}: unknown synthetic garment {g!r}; choose from {', '.join(known_g)}")
     for a in cfg.actions or ():
         if a not in ACTIONS:
             raise UnderclothError(f"{cfg.out}: unknown synthetic action {a!r}; choose from {', '.join(ACTIONS)}")
+    if cfg.subject_model not in SUBJECT_MODELS:
+        raise UnderclothError(f"{cfg.out}: subject model must be one of {', '.join(SUBJECT_MODELS)}, "
+                              f"got {cfg.subject_model!r}")
     if cfg.skin_like not in ("auto", "all", "none"):
         raise UnderclothError(f"{cfg.out}: skin_like must be auto, all or none, got {cfg.skin_like!r}")
     if cfg.subjects < 1 or cfg.resolution < 1000 or (cfg.frames is not None and cfg.frames < 1):
@@ -135,13 +140,13 @@ class SequencePlan:
 
 
 def _posed_track(model: BodyModel, subject: Subject, pose: np.ndarray, trans: np.ndarray, fps: float):
-    """Posed ground-truth bodies (T, N, 3), joints (T, 24, 3) with the feet kept on the floor (y = 0),
+    """Posed ground-truth bodies (T, N, 3) (by the subject's own skinning), joints (T, 24, 3) with the feet kept on the floor (y = 0),
     and their lagged copies (exponential smoothing with time constant LAG_TAU_S)."""
     verts, joints = [], []
     for p, tr in zip(pose, trans):
-        posed = pose_body(model, p, tr, beta=subject.beta, template=subject.template)
-        verts.append(posed.vertices)
-        joints.append(posed.joints)
+        v, j = subject.skinning.pose(model, p, tr, subject.beta, subject.template)
+        verts.append(v)
+        joints.append(j)
     verts, joints = np.stack(verts), np.stack(joints)
     floor = verts[:, :, 1].min(axis=1)
     verts[:, :, 1] -= floor[:, None]
@@ -301,7 +306,7 @@ def prepare_subject(cfg: SynthConfig, index: int, cache: dict) -> tuple[Subject,
         cache[name] = load_model(name)
     model = cache[name]
     rng = np.random.default_rng([cfg.seed, index])
-    subject = make_subject(model, f"{index + 1:05d}", gender, rng)
+    subject = make_subject(model, f"{index + 1:05d}", gender, rng, cfg.subject_model)
     rig = build_rig(model, subject, subdivision_level(model.n_vertices, cfg.resolution))
     return subject, rig, model
 
@@ -339,6 +344,8 @@ def generate(cfg: SynthConfig, progress: bool = True) -> list[dict]:
                     log.info("%s/%s_%s: %d frames, %.0f scan vertices on average, %.1f s", subject.name, code,
                              action, summary["frames"], summary["scan_vertices_mean"], summary["seconds"])
                     summaries.append(summary)
-    fps = spec["fps"]
-    write_json(root / "dataset.json", {"kind": cfg.kind, "units": spec["units"], "fps": fps, "subjects": subjects})
+    meta = {"kind": cfg.kind, "units": spec["units"], "fps": spec["fps"], "subjects": subjects}
+    if cfg.subject_model != "in_model":
+        meta["subject_model"] = cfg.subject_model
+    write_json(root / "dataset.json", meta)
     return summaries

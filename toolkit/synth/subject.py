@@ -3,7 +3,7 @@ and the subdivided rest body (region coordinates) that garments are built on."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from toolkit.body.model import BodyModel
@@ -11,6 +11,7 @@ from toolkit.geometry import PointIndex
 from toolkit.synth.fields import wave_field
 from toolkit.synth.mesh import NormalOperator, Subdivision, edge_graph, smooth_vertex_field, subdivide
 from toolkit.synth.motion import J
+from toolkit.synth.skinning import Skinning, other_rig
 
 ARM_CHAINS = {"left": ("left_shoulder", "left_elbow", "left_wrist", "left_hand"),
               "right": ("right_shoulder", "right_elbow", "right_wrist", "right_hand")}
@@ -18,6 +19,21 @@ LEG_CHAINS = {"left": ("left_hip", "left_knee", "left_ankle", "left_foot"),
               "right": ("right_hip", "right_knee", "right_ankle", "right_foot")}
 DETAIL_RMS_M = 0.003
 DETAIL_WAVELENGTH_M = (0.06, 0.2)
+SUBJECT_MODELS = ("in_model", "out_of_model")
+BELLY_MM = (5.0, 15.0)
+MUSCLE_MM = (4.0, 10.0)
+OFF_SPACE_RMS_M = 0.004
+OFF_SPACE_WAVELENGTH_M = (0.15, 0.45)
+RIG_DIFFUSION = 8
+RIG_JOINT_SIGMA_M = 0.008
+MUSCLES = {  # (from joint, to joint, fraction along the bone, direction in the rest pose, blob radius m)
+    "biceps": (("left_shoulder", "left_elbow"), 0.5, (0, 0, 1), 0.045),
+    "triceps": (("left_shoulder", "left_elbow"), 0.45, (0, 0, -1), 0.045),
+    "quadriceps": (("left_hip", "left_knee"), 0.5, (0, 0, 1), 0.07),
+    "calf": (("left_knee", "left_ankle"), 0.3, (0, 0, -1), 0.05),
+    "chest": (("spine3", "neck"), 0.3, (0.6, 0, 0.8), 0.07),
+    "buttock": (("pelvis", "left_hip"), 0.8, (0.3, 0, -1), 0.07),
+}
 
 
 @dataclass
@@ -32,11 +48,14 @@ class Subject:
     template: np.ndarray
     skin_hsv: np.ndarray
     seed: int
+    skinning: Skinning = field(default_factory=Skinning)
 
 
-def make_subject(model: BodyModel, name: str, gender: str, rng: np.random.Generator) -> Subject:
+def make_subject(model: BodyModel, name: str, gender: str, rng: np.random.Generator,
+                 subject_model: str = "in_model") -> Subject:
     """Draw beta ~ N(0, I) (clipped to +-2.5), a smooth personal detail field (a few mm along the
-    normals, zero mean) and a skin tone."""
+    normals, zero mean) and a skin tone. An out_of_model subject adds a personal shape the model
+    cannot represent (`personal_shape`) and is posed by another rig (`other_rig`)."""
     beta = np.clip(rng.normal(size=model.n_betas), -2.5, 2.5)
     rest = model.rest_shape(beta)
     normals = NormalOperator(model.f, model.n_vertices)(rest)
@@ -44,8 +63,47 @@ def make_subject(model: BodyModel, name: str, gender: str, rng: np.random.Genera
     field = smooth_vertex_field(model.f, model.n_vertices, field, 2)
     detail = DETAIL_RMS_M * (field - field.mean()) / max(field.std(), 1e-12)
     skin = np.array([rng.uniform(0.02, 0.08), rng.uniform(0.25, 0.55), rng.uniform(0.45, 0.92)])
-    return Subject(name=name, gender=gender, beta=beta, detail=detail, template=rest + normals * detail[:, None],
-                   skin_hsv=skin, seed=int(rng.integers(2**31)))
+    subject = Subject(name=name, gender=gender, beta=beta, detail=detail, template=rest + normals * detail[:, None],
+                      skin_hsv=skin, seed=int(rng.integers(2**31)))
+    if subject_model == "out_of_model":
+        subject.template = subject.template + personal_shape(model, rest, normals, rng)
+        subject.skinning = other_rig(model, model.J_regress(subject.template), rng, RIG_DIFFUSION,
+                                     RIG_JOINT_SIGMA_M)
+    return subject
+
+
+def _blob(rest: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    """Smooth bump profile (N,) in [0, 1]: exp(-|x - centre|^2 / (2 radius^2))."""
+    return np.exp(-np.sum((rest - centre) ** 2, axis=1) / (2 * radius**2))
+
+
+def personal_shape(model: BodyModel, rest: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Displacements (N, 3) of a rest body T(beta) (N, 3) with vertex normals (N, 3) that lie outside the
+    model's shape space: a belly (BELLY_MM), muscles on both sides (MUSCLE_MM, see MUSCLES), each bump
+    kept to its own body part, and a broad field of OFF_SPACE_RMS_M; the component the shape
+    coefficients could express is projected out (least squares over shapedirs)."""
+    joints = model.J_regress(rest)
+    part = np.argmax(model.weights, axis=1)
+    torso = np.isin(part, [J[n] for n in ("pelvis", "spine1", "spine2", "spine3")])
+    belly_at = joints[J["pelvis"]] + 0.5 * (joints[J["spine2"]] - joints[J["pelvis"]])
+    front = rest[torso, 2].max() if torso.any() else belly_at[2]
+    amount = _blob(rest, np.array([belly_at[0], belly_at[1], front]), 0.1) * torso * rng.uniform(*BELLY_MM)
+    for (a, b), frac, direction, radius in MUSCLES.values():
+        mm = rng.uniform(*MUSCLE_MM)
+        for side in (1.0, -1.0):
+            na, nb = (a, b) if side > 0 else (a.replace("left_", "right_"), b.replace("left_", "right_"))
+            d = np.array(direction, dtype=np.float64) * np.array([side, 1, 1])
+            centre = joints[J[na]] + frac * (joints[J[nb]] - joints[J[na]]) + radius * d / np.linalg.norm(d)
+            own = np.isin(part, [J[na], J[nb]] if na != "spine3" else [J["spine3"], J["spine2"]])
+            amount = amount + _blob(rest, centre, radius) * own * mm
+    amount = smooth_vertex_field(model.f, model.n_vertices, amount / 1000.0, 4)
+    broad = wave_field(rng, 24, OFF_SPACE_WAVELENGTH_M)(rest)
+    broad = smooth_vertex_field(model.f, model.n_vertices, broad, 2)
+    amount = amount + OFF_SPACE_RMS_M * (broad - broad.mean()) / max(broad.std(), 1e-12)
+    D = (normals * amount[:, None]).reshape(-1)
+    S = model.shapedirs.reshape(-1, model.n_betas)
+    coef = np.linalg.lstsq(S, D, rcond=None)[0]
+    return (D - S @ coef).reshape(-1, 3)
 
 
 def _chain_coordinate(points: np.ndarray, chain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
