@@ -79,7 +79,7 @@ segmentation:
   fit_points: 20000
   max_modes: 8
   bic_margin: 0.01
-  skin_lift: 1.0
+  skin_lift: 0.5
   garment_share: 0.2
   shared_share: 0.15
   point_cost_cap: 10.0

@@ -123,9 +123,10 @@ keys:
       fit_points: {type: int, min: 1, required: true, doc: first-frame colours (random subset) the mixture is fitted on}
       max_modes: {type: int, min: 1, required: true, doc: BIC is computed for k = 1..max_modes}
       bic_margin: {type: number, min: 0, required: true, doc: smallest k with BIC within this fraction of the BIC(1)-to-best drop}
-      skin_lift: {type: number, min: 0, required: true, doc: a mode is skin when its head-and-hands share is this many times the overall share}
+      skin_lift: {type: number, min: 0, required: true, doc: a mode is skin when its head-and-hands share is this many times the overall share (a colour that appears on the bare parts at this rate is not a garment's)}
       garment_share: {type: number, min: 0, required: true, doc: a garment mode with less than this share on torso+upper arms and on thighs is a further garment}
       shared_share: {type: number, min: 0, required: true, doc: a skin mode filling this fraction of the torso (or an upper mode of head+hands) counts in both classes}
+      skin_like_distance: {type: number, min: 0, default: 1.5, doc: "Mahalanobis distance of the torso's skin-coloured points from the head-and-hands skin (bare covariance) at which the torso is taken to wear a skin-coloured garment (skin modes then count as upper garment there)"}
       point_cost_cap: {type: number, min: 0, required: true, doc: cap of one point's -log P(label | colour)}
       seed: {type: int, required: true, doc: random seed of the subsample and the mixture fit}
       pairwise: {type: number, min: 0, required: true, doc: Potts weight per template mesh edge}

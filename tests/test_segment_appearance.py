@@ -56,6 +56,34 @@ def _random_groups(rng, n):
     return names, {k: where == i for i, k in enumerate(names)}
 
 
+SPEC = {"skin_lift": 0.5, "garment_share": 0.2, "shared_share": 0.15, "skin_like_distance": 1.5}
+
+
+def _mode_colours(rng, mode: np.ndarray) -> np.ndarray:
+    """Colour features (P, 3) around one mean per mode id in `mode` (P,)."""
+    means = hsv_features(np.array([[0.85, 0.62, 0.5], [0.15, 0.3, 0.75], [0.25, 0.25, 0.27], [0.9, 0.9, 0.2]]))
+    return means[mode] + rng.normal(0, 0.02, (mode.size, 3))
+
+
+def test_naked_scan_is_skin_only_and_a_bare_torso_stays_skin():
+    """Shading splits skin into modes that all appear on head and hands: no garment class. A small garment
+    (a band on the torso) is a garment, and the rest of the torso, coloured like the bare skin, is not shared."""
+    rng = np.random.default_rng(5)
+    names, groups = _random_groups(rng, 6000)
+    shade = rng.random(6000) < np.where(groups["torso"] | groups["thighs"], 0.5, 0.3)
+    resp = np.eye(2)[shade.astype(int)]
+    feats = _mode_colours(rng, np.zeros(6000, int)) - 0.1 * shade[:, None] * [0, 0, 1]
+    mode_class, member, _, _, _ = classify_modes(resp, groups, feats, SPEC)
+    assert list(mode_class) == [SKIN, SKIN] and not member[:, 1:].any()
+    app = Appearance(np.full(2, 0.5), np.zeros((2, 3)), np.repeat(np.eye(3)[None], 2, 0), mode_class, member)
+    assert app.model_choice == "skin only" and list(app.classes) == [SKIN]
+    band = groups["torso"] & (rng.random(6000) < 0.3)
+    mode = np.where(band, 1, 0)
+    feats = _mode_colours(rng, mode)
+    mode_class, member, _, _, _ = classify_modes(np.eye(2)[mode], groups, feats, SPEC)
+    assert list(mode_class) == [SKIN, UPPER] and list(member.sum(1)) == [1, 1]
+
+
 def test_classify_modes_by_body_groups():
     rng = np.random.default_rng(2)
     names, groups = _random_groups(rng, 6000)
@@ -63,15 +91,15 @@ def test_classify_modes_by_body_groups():
                       groups["torso"] | groups["upper_arms"], groups["thighs"] | groups["calves"]],
                      [0, 1, 2], 3)
     resp = np.eye(4)[mode] * 0.98 + 0.005
-    mode_class, member, shares, got_names = classify_modes(resp, groups, skin_lift=1.0, garment_share=0.2,
-                                                           shared_share=0.15)
+    feats = _mode_colours(rng, mode)
+    mode_class, member, shares, got_names, _ = classify_modes(resp, groups, feats, SPEC)
     assert list(mode_class) == [SKIN, UPPER, LOWER, FURTHER]
     np.testing.assert_array_equal(member, np.eye(4, dtype=bool))
     assert got_names == names
     np.testing.assert_allclose(shares.sum(1), 1.0)
     with pytest.raises(UnderclothError):
         none = np.zeros(len(resp), bool)
-        classify_modes(resp, {**groups, "head": none, "hands": none}, 1.0, 0.2, 0.15)
+        classify_modes(resp, {**groups, "head": none, "hands": none}, feats, SPEC)
 
 
 def test_skin_coloured_shirt_mode_is_shared_with_upper():
@@ -81,9 +109,14 @@ def test_skin_coloured_shirt_mode_is_shared_with_upper():
     mode = np.select([stripes, groups["head"] | groups["hands"] | groups["forearms"] | groups["torso"],
                       groups["upper_arms"], groups["thighs"] | groups["calves"]], [1, 0, 1, 2], 3)
     resp = np.eye(4)[mode]
-    mode_class, member, _, _ = classify_modes(resp, groups, 1.0, 0.2, 0.15)
+    feats = _mode_colours(rng, mode)
+    mode_class, member, _, _, distance = classify_modes(resp, groups, feats, SPEC)
+    assert distance < 0.5 and not member[0, UPPER]
+    shirt = (mode == 0) & groups["torso"]
+    feats[shirt] += [0.03, -0.02, 0.08]
+    mode_class, member, _, _, distance = classify_modes(resp, groups, feats, SPEC)
     assert list(mode_class) == [SKIN, UPPER, LOWER, FURTHER]
-    assert member[0, SKIN] and member[0, UPPER]
+    assert distance > SPEC["skin_like_distance"] and member[0, SKIN] and member[0, UPPER]
     assert member[1:].sum() == 3
     rgb = np.array([[0.85, 0.62, 0.5], [0.15, 0.3, 0.75], [0.25, 0.25, 0.27], [0.9, 0.9, 0.2]])
     app = Appearance(np.full(4, 0.25), hsv_features(rgb), np.repeat(np.eye(3)[None] * 0.002, 4, 0),

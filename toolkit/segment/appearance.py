@@ -17,17 +17,29 @@ on torso and upper arms than on thighs, lower (2) otherwise, and a further
 garment (3, socks, shoes, a second layer) when neither share reaches
 `garment_share`.
 
-A garment coloured like skin makes modes that hold both: a skin mode that
-fills at least `shared_share` of the torso's points, or an upper-garment mode
-that fills that much of the head-and-hands points, counts in both the skin
-and the upper-garment likelihoods. Colour then does not separate the two
-there and the body prior and the smoothness decide (the torso and upper
-garment are covered by the upper garment in both target outfits; thighs are
-not used this way because shorts leave them partly bare).
+Garment classes exist only for modes that are (nearly) absent from head and
+hands, so the model chosen for a sequence is 'skin only' when every colour
+also appears on the bare parts (a naked scan; shading and albedo variation of
+skin make several modes, all skin) and 'skin + garments' otherwise.
+
+A garment coloured like skin makes modes that hold both. Whether the torso
+wears one is decided by comparing the skin-coloured points (the skin modes'
+responsibilities) on the torso with those on head and hands: when the
+Mahalanobis distance of their mean colours (in the covariance of the bare
+parts) reaches `skin_like_distance`, the torso's skin colour is not the
+bare skin's, and a skin mode that fills at least `shared_share` of the
+torso's points counts in both the skin and the upper-garment likelihoods
+(which creates the upper class when no mode had it). An upper-garment mode
+that fills that much of the head-and-hands points counts in both too. Colour
+then does not separate the two there and the body prior and the smoothness
+decide (the torso is covered by the upper garment in the target outfits;
+thighs are not used this way because shorts leave them partly bare). A bare
+torso (naked, underwear) matches the head-and-hands skin, so it stays skin
+although the prior prefers a shirt there.
 
 Settings come from the data spec's `segmentation` section: fit_points,
 max_modes, bic_margin, skin_lift, garment_share, shared_share,
-point_cost_cap, seed.
+skin_like_distance, point_cost_cap, seed.
 """
 
 from __future__ import annotations
@@ -70,7 +82,8 @@ class Appearance:
     whose likelihood each mode counts in (its own class, plus skin or upper
     for a shared mode); bic (k_max,) BIC for k = 1..k_max; mode_shares (K, G)
     share of each mode's points on each group in `group_names`;
-    point_cost_cap caps each point's cost per label (nats).
+    point_cost_cap caps each point's cost per label (nats); skin_distance the
+    torso-to-bare skin colour distance the skin-like-garment test measured.
     """
 
     weights: np.ndarray
@@ -82,6 +95,7 @@ class Appearance:
     mode_shares: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     group_names: tuple[str, ...] = ()
     point_cost_cap: float = 10.0
+    skin_distance: float = 0.0
 
     def __post_init__(self):
         self.mode_class = np.asarray(self.mode_class, dtype=np.int64)
@@ -97,6 +111,11 @@ class Appearance:
     def classes(self) -> np.ndarray:
         """Sorted class ids (C,) that some mode counts in."""
         return np.flatnonzero(self.member.any(0))
+
+    @property
+    def model_choice(self) -> str:
+        """'skin only' when no mode counts in a garment class, else 'skin + garments'."""
+        return "skin only" if list(self.classes) == [SKIN] else "skin + garments"
 
     @property
     def shared(self) -> np.ndarray:
@@ -134,6 +153,8 @@ class Appearance:
         """A JSON-ready summary: modes, their class, BIC curve and group shares."""
         return {
             "n_modes": self.n_modes,
+            "model": self.model_choice,
+            "skin_distance": self.skin_distance,
             "classes": [CLASS_NAMES[c] for c in self.classes],
             "modes": [{"class": CLASS_NAMES[int(c)], "counts_in": [CLASS_NAMES[j] for j in np.flatnonzero(mem)],
                        "weight": float(w), "mean_hsv_feature": mu.tolist(),
@@ -151,7 +172,7 @@ class Appearance:
         write_npz(path, weights=self.weights, means=self.means, covariances=self.covariances,
                   mode_class=self.mode_class, member=self.member, bic=self.bic, mode_shares=self.mode_shares,
                   group_names=np.array(self.group_names, dtype=str),
-                  point_cost_cap=np.float64(self.point_cost_cap))
+                  point_cost_cap=np.float64(self.point_cost_cap), skin_distance=np.float64(self.skin_distance))
         write_json(path.with_suffix(".json"), self.to_dict())
 
 
@@ -162,7 +183,7 @@ def load_appearance(path: str | Path) -> Appearance:
         raise UnderclothError(f"{path}: no appearance model here; run `undercloth segment` to fit one")
     with np.load(path) as z:
         return Appearance(z["weights"], z["means"], z["covariances"], z["mode_class"], z["member"], z["bic"], z["mode_shares"], tuple(str(g) for g in z["group_names"]),
-                          float(z["point_cost_cap"]))
+                          float(z["point_cost_cap"]), float(z["skin_distance"]) if "skin_distance" in z else 0.0)
 
 
 def choose_k(bic: np.ndarray, margin: float) -> int:
@@ -187,12 +208,29 @@ def fit_mixture(feats: np.ndarray, max_modes: int, margin: float, seed: int):
     return fits[choose_k(bic, margin) - 1], bic
 
 
-def classify_modes(resp: np.ndarray, point_groups: dict[str, np.ndarray], skin_lift: float,
-                   garment_share: float, shared_share: float):
-    """Class per mode from responsibilities resp (P, K) and per-point group masks {name: (P,) bool}.
+def skin_colour_distance(feats: np.ndarray, skin_resp: np.ndarray, torso: np.ndarray, bare: np.ndarray) -> float:
+    """Mahalanobis distance between the mean colour features of skin-coloured points on the torso and on
+    head and hands, in the bare points' covariance; feats (P, 3), skin_resp (P,) the skin modes'
+    responsibility, torso and bare (P,) bool. 0 when either side has no skin-coloured points."""
+    stats = []
+    for mask in (torso, bare):
+        w = skin_resp * mask
+        if w.sum() <= 1e-9:
+            return 0.0
+        mu = w @ feats / w.sum()
+        stats.append((mu, ((w[:, None] * (feats - mu)).T @ (feats - mu)) / w.sum()))
+    (mu_t, _), (mu_b, cov_b) = stats
+    d = mu_t - mu_b
+    return float(np.sqrt(d @ np.linalg.solve(cov_b + 1e-9 * np.eye(3), d)))
+
+
+def classify_modes(resp: np.ndarray, point_groups: dict[str, np.ndarray], feats: np.ndarray, spec: dict):
+    """Class per mode from responsibilities resp (P, K), per-point group masks {name: (P,) bool} and the
+    points' colour features (P, 3); spec: the segmentation settings (skin_lift, garment_share,
+    shared_share, skin_like_distance).
 
     Returns (mode_class (K,), member (K, 4) bool, shares (K, G), group names
-    (G,)); see the module docstring for the rule.
+    (G,), the torso-to-bare skin colour distance); see the module docstring for the rule.
     """
     names = tuple(point_groups)
     G = np.stack([point_groups[n] for n in names], 1).astype(np.float64)
@@ -204,20 +242,22 @@ def classify_modes(resp: np.ndarray, point_groups: dict[str, np.ndarray], skin_l
         raise UnderclothError("no scan point lies near the template's head and hands (or torso): is the "
                               "registered template aligned with the scan (same units, same frame)?")
     bare_share = (resp.T @ bare) / mass
-    skin = bare_share >= skin_lift * bare.mean()
+    skin = bare_share >= float(spec["skin_lift"]) * bare.mean()
     skin[np.argmax(resp[bare].sum(0))] = True
     up = (resp.T @ (torso | point_groups["upper_arms"])) / mass
     lo = (resp.T @ point_groups["thighs"]) / mass
     garment = np.where(up > lo, UPPER, LOWER)
-    garment = np.where(np.maximum(up, lo) < garment_share, FURTHER, garment)
+    garment = np.where(np.maximum(up, lo) < float(spec["garment_share"]), FURTHER, garment)
     mode_class = np.where(skin, SKIN, garment).astype(np.int64)
     member = np.eye(len(CLASS_NAMES), dtype=bool)[mode_class]
+    shared_share = float(spec["shared_share"])
     fills_torso = resp[torso].sum(0) / torso.sum() >= shared_share
     fills_bare = resp[bare].sum(0) / bare.sum() >= shared_share
-    if np.any(mode_class == UPPER):
+    distance = skin_colour_distance(feats, resp[:, skin].sum(1), torso, bare)
+    if distance >= float(spec["skin_like_distance"]):
         member[:, UPPER] |= skin & fills_torso
     member[:, SKIN] |= (mode_class == UPPER) & fills_bare
-    return mode_class, member, shares, names
+    return mode_class, member, shares, names, distance
 
 
 def fit_appearance(first_scan, template_vertices: np.ndarray, groups: dict[str, np.ndarray],
@@ -240,12 +280,10 @@ def fit_appearance(first_scan, template_vertices: np.ndarray, groups: dict[str, 
     gm, bic = fit_mixture(feats, int(spec["max_modes"]), float(spec["bic_margin"]), int(spec["seed"]))
     _, nearest = PointIndex(template_vertices).nearest(first_scan.points[take])
     point_groups = {k: np.asarray(v, dtype=bool)[nearest] for k, v in groups.items()}
-    mode_class, member, shares, names = classify_modes(
-        gm.predict_proba(feats), point_groups, float(spec["skin_lift"]), float(spec["garment_share"]),
-        float(spec["shared_share"]))
+    mode_class, member, shares, names, distance = classify_modes(gm.predict_proba(feats), point_groups, feats, spec)
     app = Appearance(gm.weights_.copy(), gm.means_.copy(), gm.covariances_.copy(), mode_class, member, bic,
-                     shares, names, float(spec["point_cost_cap"]))
-    log.info("appearance of %s: %d modes (BIC over k=1..%d), classes %s%s", first_scan.path, app.n_modes,
-             len(bic), json.dumps([CLASS_NAMES[c] for c in mode_class]),
+                     shares, names, float(spec["point_cost_cap"]), distance)
+    log.info("appearance of %s: %d modes (BIC over k=1..%d), classes %s, %s%s", first_scan.path, app.n_modes,
+             len(bic), json.dumps([CLASS_NAMES[c] for c in mode_class]), app.model_choice,
              f", {int(app.shared.sum())} shared skin/upper" if app.shared.any() else "")
     return app
