@@ -4,7 +4,8 @@
 # anything else is an error) or map (free keys, each value checked against `values`).
 # Options: `required: true`, `nullable: true` (null allowed), `enum: [...]`, `min:` (numbers),
 # `key_type: int` (maps whose keys are integers; keys are strings otherwise), `doc:` (what it means),
-# `default:` (the value a loaded spec gets when it leaves the key out, inside a dict it has).
+# `default: <value>` (the value of an absent key) or `default_from: <key>` (absent: the value of that
+# sibling key). toolkit/specs.py fills the defaults in, so a loaded spec has every key that has one.
 # `extends: <kind>` inherits another spec: dict values merge key by key, every other value (maps
 # included) is replaced as a whole. Required keys are checked after `extends:` is resolved.
 # Adding a key: add it to the spec files that use it and a rule for it here.
@@ -48,9 +49,10 @@ keys:
       fit: {type: number, min: 0, required: true}
       cpl: {type: number, min: 0, required: true}
       prior: {type: number, min: 0, required: true}
-      joints: {type: number, min: 0, doc: weight of the given-landmark term (init_joints.npz joints against the body's regressed joints) in every fit of a frame; 0 or absent = landmarks initialise the pose only}
+      joints: {type: number, min: 0, default: 0, doc: weight of the given-landmark term (init_joints.npz joints against the body's regressed joints) in every fit of a frame; 0 or absent = landmarks initialise the pose only}
   all_cloth_weights:
     type: dict
+    default: {}
     doc: weights that replace those above in the fusion and refinement stages of the all-cloth ablation (`undercloth fit --all-cloth`)
     keys:
       skin: {type: number, min: 0}
@@ -67,12 +69,13 @@ keys:
       free_pose: {type: bool, default: false, doc: the refinement also moves pose and translation from the registration's (untextured scans, whose registration had no skin to align to)}
   solver:
     type: dict
+    required: true
     doc: single-frame fit settings (toolkit.fit.frame), lengths in metres
     keys:
       length_unit_m: {type: number, min: 0, required: true, doc: length unit of the data and coupling residuals (balances them against the priors)}
       sigma_m: {type: list, items: {type: number}, required: true, doc: Geman-McClure scale of E_skin, annealed over the first globals iterations}
       tau_m: {type: number, min: 0, required: true, doc: E_fit weight exp(-geodesic distance to skin / tau)}
-      fit_sigma_m: {type: number, min: 0, nullable: true, doc: Geman-McClure scale of E_fit (cloth farther from the body pulls little); null = squared distance}
+      fit_sigma_m: {type: number, min: 0, nullable: true, default: null, doc: Geman-McClure scale of E_fit (cloth farther from the body pulls little); null = squared distance}
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
       normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
       max_vertex_dist_m: {type: number, min: 0, required: true, doc: body vertices farther than this from the scan get no cloth term}
@@ -89,9 +92,9 @@ keys:
       pose_depth_stages: {type: list, items: {type: int}, required: true, doc: globals sub-stages freeing joints up to this tree depth (SMPL - 3 ankles and spine3, 5 shoulders and head, 8 all)}
       iterations_globals: {type: int, min: 0, required: true, doc: pose, translation and shape iterations per depth stage}
       iterations_free: {type: int, min: 0, required: true, doc: joint iterations of globals and the free-form template}
-      iterations_free_warm: {type: int, min: 0, doc: the same for a fit warm-started from the previous frame with the pose free (the registration of a sequence); default iterations_free}
-      free_form_pose: {type: bool, doc: the free-form stage also moves pose and translation (default true); false keeps the globals stage's pose and moves T_Est and beta only (much cheaper)}
-      warm_free_form_pose: {type: bool, doc: the same for a warm-started fit (init given; default true); false holds the pose the globals stage found from the previous frame}
+      iterations_free_warm: {type: int, min: 0, default_from: iterations_free, doc: the same for a fit warm-started from the previous frame with the pose free (the registration of a sequence)}
+      free_form_pose: {type: bool, default: true, doc: the free-form stage also moves pose and translation; false keeps the globals stage's pose and moves T_Est and beta only (much cheaper)}
+      warm_free_form_pose: {type: bool, default: true, doc: the same for a warm-started fit (init given); false holds the pose the globals stage found from the previous frame}
       damping: {type: number, min: 0, required: true, doc: initial Levenberg-Marquardt damping on diag of the globals block}
       max_rotation_step: {type: number, min: 0, required: true, doc: largest joint rotation change (rad) of one step; longer steps are scaled down}
       tolerance: {type: number, min: 0, required: true, doc: stop a stage when the energy falls by less than this fraction}
@@ -148,9 +151,10 @@ keys:
           frames: {type: int, min: 1, default: 10, doc: registered frames (spread over the sequence) that measure hug and slide}
   initialisation:
     type: dict
+    default: {}
     doc: pose initialisation protocol
     keys:
-      landmarks: {type: bool, doc: initialise the pose from init_joints.npz (given landmarks)}
+      landmarks: {type: bool, default: false, doc: initialise the pose from init_joints.npz (given landmarks)}
   eval:
     type: dict
     doc: evaluation protocol

@@ -17,8 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.datasets import Dataset
 from toolkit.executor import chunks, run_tasks, slots
-from toolkit.pipeline import SequenceRef, cached_model, frame_labels, is_done, stage_path
+from toolkit.pipeline import SequenceRef, cached_model, frame_labels
+from toolkit.results import ResultsLayout
 
 BASELINES = ("naive", "visible_skin")
 
@@ -34,18 +36,17 @@ def _write_parametric(npz: Path, fit, model, units: str) -> None:
     replace(fit, T_Est=rest, vertices=posed).save(npz, units=units)
 
 
-def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, which: str,
+def baseline_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, which: str,
                     force: bool) -> list[dict]:
     """Task: one baseline's bodies for consecutive frames of a fitted sequence."""
-    from toolkit.fit.frame import FrameFit, default_weights, fit_frame
+    from toolkit.fit.frame import FrameFit, fit_frame
 
-    seq, out = ref.open(), Path(out)
-    model, spec = cached_model(model_name), seq.dataset.spec
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
     done = []
     for frame in frames:
-        npz = stage_path(out, which, seq.name, frame, "npz")
-        reg_path = stage_path(out, "registration", seq.name, frame, "npz")
-        if (is_done(npz) and not force) or not reg_path.is_file():
+        npz, reg_path = layout.frame_file(which, frame), layout.registration(frame)
+        if (layout.is_done(which, frame) and not force) or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
         if which == "naive" and spec["colour"]:
@@ -54,10 +55,10 @@ def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: s
             continue
         scan = seq.load_scan(frame, clean=True)
         if which == "naive":
-            # untextured scans are registered as cloth, so the as-if-naked fit (BUFF's l_skin) is made here
-            labels, weights = None, {**spec["weights"], "skin": default_weights()["skin"]}
+            # untextured scans are registered as cloth, so the as-if-naked fit is made here
+            labels, weights = None, spec["weights"]
         else:
-            labels = frame_labels(out, frame, scan)
+            labels = frame_labels(layout, frame, scan)
             if not np.any(labels == 0):
                 labels = np.zeros_like(labels)
             weights = {**spec["weights"], "outside": 0.0, "fit": 0.0}
@@ -70,16 +71,14 @@ def baseline_frames(ref: SequenceRef, frames: list[int], out: str, model_name: s
 def run_baselines(results: str | Path, which: tuple[str, ...] = BASELINES, workers: int = 1,
                   scheduler: str = "local", force: bool = False) -> dict:
     """Write the baselines for every fitted sequence under a results folder; returns frames per sequence."""
-    import json
-
     written = {}
-    for run_json in sorted(Path(results).absolute().glob("*/*/run.json")):
-        run = json.loads(run_json.read_text())
-        ref = SequenceRef(run["dataset"], run["subject"], run["sequence"], run.get("spec"))
-        out = run_json.parent
+    for layout in ResultsLayout.runs(Path(results).absolute()):
+        run = layout.read_run()
+        ds = Dataset(run["dataset"], units=run["units"], kind=run.get("spec"))
+        ref = SequenceRef.of(ds.sequence(run["subject"], run["sequence"]))
         frames = run["registered"]
         for name in which:
-            items = [(ref, c, str(out), run["model"], name, force)
+            items = [(ref, c, layout, run["model"], name, force)
                      for c in chunks(frames, math.ceil(len(frames) / slots(workers, scheduler)))]
             res = run_tasks(baseline_frames, items, workers=workers, scheduler=scheduler, desc=name)
             written[f"{run['subject']}/{run['sequence']}/{name}"] = sum(len(r) for r in res)

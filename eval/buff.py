@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import logging
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -19,12 +18,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from eval.layout import MethodSource, frame_files, result_sequences
+from eval.layout import MethodSource, result_sequences
 from eval.metrics import body_transforms, sequence_mean, surface_error, unposed_surface_error
 from toolkit.body.model import BodyModel, load_model
 from toolkit.datasets import Dataset, split_sequence_name
 from toolkit.errors import UnderclothError
 from toolkit.geometry import MeshQuery
+from toolkit.results import ResultsLayout, frame_files
 from toolkit.scan import read_mesh
 
 log = logging.getLogger(__name__)
@@ -44,14 +44,9 @@ def _model(name: str) -> BodyModel:
     return load_model(name)
 
 
-def run_model(run_json: Path) -> str | None:
+def run_model(results: ResultsLayout) -> str | None:
     """The body model name a results sequence was fitted with (`model` in its run.json), or None."""
-    if not run_json.is_file():
-        return None
-    try:
-        return json.loads(run_json.read_text()).get("model")
-    except (OSError, json.JSONDecodeError) as exc:
-        raise UnderclothError(f"{run_json}: cannot read run.json ({exc}); re-run the sequence or delete the file")
+    return (results.read_run() or {}).get("model")
 
 
 def read_transforms(ply_path: Path, n_vertices: int, model_name: str | None = None) -> np.ndarray | None:
@@ -201,7 +196,7 @@ def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = Tru
               leave=False) as bar:
         for subject, seq, gt_frames, present in jobs:
             recs = {m: SequenceErrors(subject, seq, m.name, list(gt_frames)) for m in present}
-            models = {m: run_model(m.run_json(subject, seq)) for m in present}
+            models = {m: run_model(m.results(subject, seq)) for m in present}
             rest = ds.minimal_body(subject)
             for frame, gt_path in gt_frames.items():
                 gt = GroundTruthFrame.read(gt_path, ds.scale, rest)

@@ -17,11 +17,12 @@ import numpy as np
 from tqdm import tqdm
 
 from eval.buff import read_body
-from eval.layout import MethodSource, frame_files, result_sequences
+from eval.layout import MethodSource, result_sequences
 from eval.metrics import MM_PER_M
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import PointIndex
+from toolkit.results import frame_files
 
 
 def correspondence_frames(usable: np.ndarray, n_sets: int) -> np.ndarray:

@@ -7,15 +7,13 @@ read through `toolkit.datasets.Dataset`).
 from __future__ import annotations
 
 import fnmatch
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from toolkit.errors import UnderclothError
+from toolkit.results import DETAILED, NOT_BODIES, ResultsLayout, frame_files
 
-NOT_BODIES = ("registration", "labels")
 METHOD_ORDER = ("naive", "visible_skin", "registration", "fusion")
-FRAME_DIGITS = 6
 
 
 @dataclass(frozen=True)
@@ -27,35 +25,17 @@ class MethodSource:
     folder: str
     label: str | None = None
 
+    def results(self, subject: str, seq: str) -> ResultsLayout:
+        """The results layout of one sequence of this method's run."""
+        return ResultsLayout.of(self.out, subject, seq)
+
     def folder_path(self, subject: str, seq: str) -> Path:
         """The method's folder for one sequence."""
-        return self.out / subject / seq / self.folder
+        return self.results(subject, seq).method_dir(self.folder)
 
     def frame_path(self, subject: str, seq: str, frame: int) -> Path:
         """The method's body PLY for one frame."""
-        return self.folder_path(subject, seq) / frame_name(seq, frame)
-
-    def run_json(self, subject: str, seq: str) -> Path:
-        """The sequence's run.json (settings, versions, per-stage timings)."""
-        return self.out / subject / seq / "run.json"
-
-
-def frame_name(seq: str, frame: int, ext: str = "ply") -> str:
-    """`<seq>.<NNNNNN>.<ext>`."""
-    return f"{seq}.{frame:0{FRAME_DIGITS}d}.{ext}"
-
-
-def frame_files(folder: Path, seq: str) -> dict[int, Path]:
-    """Frame number -> PLY path of the `<seq>.<NNNNNN>.ply` files in folder (empty if none or no folder)."""
-    if not folder.is_dir():
-        return {}
-    pat = re.compile(rf"^{re.escape(seq)}\.(\d{{{FRAME_DIGITS}}})\.ply$")
-    found = {}
-    for p in folder.iterdir():
-        m = pat.match(p.name)
-        if m:
-            found[int(m.group(1))] = p
-    return dict(sorted(found.items()))
+        return self.results(subject, seq).frame_file(self.folder, frame, "ply")
 
 
 def discover_methods(out: str | Path, label: str | None = None, with_registration: bool = False) -> list[MethodSource]:
@@ -79,7 +59,7 @@ def discover_methods(out: str | Path, label: str | None = None, with_registratio
 
 def _order_key(m: MethodSource):
     rank = METHOD_ORDER.index(m.folder) if m.folder in METHOD_ORDER else (
-        len(METHOD_ORDER) + 1 if m.folder == "detailed" else len(METHOD_ORDER))
+        len(METHOD_ORDER) + 1 if m.folder == DETAILED else len(METHOD_ORDER))
     return (rank, m.label is None, m.name)
 
 

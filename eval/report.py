@@ -8,7 +8,6 @@ table as Markdown and CSV, and `plots/` and `heatmaps/` PNGs.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import subprocess
@@ -111,14 +110,12 @@ def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) 
     rows, seen = [], set()
     for m in methods:
         for subject, seq in sequences:
-            path = m.run_json(subject, seq)
+            results = m.results(subject, seq)
+            path = results.run_json
             if (m.out, subject, seq) in seen or not path.is_file():
                 continue
             seen.add((m.out, subject, seq))
-            try:
-                timings = json.loads(path.read_text()).get("timings") or {}
-            except (OSError, json.JSONDecodeError) as exc:
-                raise UnderclothError(f"{path}: cannot read run.json ({exc}); re-run the sequence or delete the file")
+            timings = results.read_run().get("timings") or {}
             rows.append({"run": m.label or m.out.name, "subject": subject, "sequence": seq,
                          "timings": {k: _seconds(v, path, k) for k, v in timings.items()}})
     return rows

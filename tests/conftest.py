@@ -10,10 +10,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from eval.layout import frame_name
 from toolkit.body.lbs import pose_body
 from toolkit.body.model import SMPL_PARENTS, BodyModel
 from toolkit.geometry import vertex_normals
+from toolkit.results import frame_name
 from toolkit.scan import write_ply
 
 

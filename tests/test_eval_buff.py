@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from eval.buff import buff_table, evaluate_buff, table_csv, table_markdown
-from eval.layout import discover_methods, frame_name, parse_results_arg, select_methods
+from eval.layout import discover_methods, parse_results_arg, select_methods
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
 from toolkit.geometry import vertex_normals
+from toolkit.results import frame_name
 from toolkit.scan import write_ply
 
 

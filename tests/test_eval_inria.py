@@ -1,17 +1,15 @@
 """eval.inria: correspondence frames, landmark errors with known answers, cumulative curves, the layout reader."""
 
-import json
 
 import numpy as np
 import pytest
 
 from eval.inria import (LandmarkErrors, correspondence_frames, cumulative_curve, evaluate_inria, landmark_errors,
                         marker_region, marker_table)
-from eval.layout import discover_methods, frame_name
-from toolkit.body.lbs import pose_body
+from eval.layout import discover_methods
 from toolkit.datasets import Dataset
 from toolkit.errors import UnderclothError
-from toolkit.geometry import vertex_normals
+from toolkit.results import frame_name
 from toolkit.scan import write_ply
 
 def test_correspondence_frames_spread_over_usable_frames():

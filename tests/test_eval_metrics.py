@@ -6,7 +6,6 @@ import pytest
 from eval.metrics import (ErrorStats, SurfaceError, error_stats, surface_error,
                           unposed_surface_error, weighted_quantile, body_transforms)
 from toolkit.body.lbs import pose_body
-from toolkit.body.model import BodyModel
 from toolkit.geometry import vertex_normals
 
 

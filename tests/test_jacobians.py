@@ -5,7 +5,6 @@ import pytest
 
 from toolkit.body.jacobians import body_jacobian, left_jacobian_so3
 from toolkit.body.lbs import pose_body, rodrigues
-from toolkit.body.model import SMPL_PARENTS, BodyModel
 
 
 def fd_globals(model, pose, trans, beta, template, moves, h=1e-6):

@@ -85,4 +85,4 @@ def test_all_cloth_ablation_takes_the_spec_all_cloth_weights():
     assert ablation == {**spec["weights"], "fit": spec["all_cloth_weights"]["fit"]} and ablation["fit"] != 3
     ablation["skin"] = -1.0
     assert spec["weights"]["skin"] == 100  # a copy
-    assert stage_weights({"weights": {"fit": 3}}, True) == {"fit": 3}
+    assert stage_weights({"weights": {"fit": 3}, "all_cloth_weights": {}}, True) == {"fit": 3}

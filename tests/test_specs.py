@@ -19,7 +19,7 @@ def test_shipped_specs_load():
 
 def test_buff_numbers():
     spec = load_spec("buff")
-    assert spec["weights"] == {"skin": 100, "outside": 100, "fit": 3, "cpl": 1, "prior": 0.1}
+    assert spec["weights"] == {"skin": 100, "outside": 100, "fit": 3, "cpl": 1, "prior": 0.1, "joints": 0}
     assert spec["refine"]["skin_factor"] == 10
     assert spec["fusion"]["sample_period_s"] == pytest.approx(1 / 3)
     assert spec["units"] == "mm" and spec["fps"] == 60 and spec["colour"] is True
@@ -76,6 +76,21 @@ def test_extends_beside_and_shipped(tmp_path):
     grand = _write(tmp_path, "grand", {"extends": "child", "name": "grand", "garments": {"minimal": "none"}})
     spec = load_spec(grand)
     assert spec["weights"]["fit"] == 5 and spec["garments"] == {"minimal": "none"}
+
+
+def test_schema_defaults_fill_absent_keys(tmp_path):
+    data = yaml.safe_load((spec_dir() / "buff.yaml").read_text())
+    for key in ("all_cloth_weights", "initialisation"):
+        data.pop(key)
+    for key in ("fit_sigma_m", "iterations_free_warm", "free_form_pose"):
+        data["solver"].pop(key)
+    data["solver"]["iterations_free"] = 7
+    spec = load_spec(_write(tmp_path, "bare", data))
+    assert spec["all_cloth_weights"] == {} and spec["weights"]["joints"] == 0
+    assert spec["initialisation"] == {"landmarks": False}
+    assert spec["solver"]["fit_sigma_m"] is None and spec["solver"]["free_form_pose"] is True
+    assert spec["solver"]["iterations_free_warm"] == 7
+    assert load_spec("buff")["solver"]["iterations_free_warm"] == 2
 
 
 def test_extends_typo_in_parent_names_parent(tmp_path):

@@ -82,17 +82,19 @@ def _run_segment(args) -> int:
 
     from toolkit.body.model import load_model
     from toolkit.datasets import open_sequence
+    from toolkit.results import REGISTRATION, ResultsLayout
     from toolkit.segment.sequence import segment_sequence
 
     seq = open_sequence(args.sequence)
-    fits = Path(args.fits)
-    if not (fits / "registration").is_dir() and (fits / seq.subject / seq.name / "registration").is_dir():
-        fits = fits / seq.subject / seq.name
+    fits = ResultsLayout(Path(args.fits), seq.name)
+    below = ResultsLayout.of(args.fits, seq.subject, seq.name)
+    if not fits.method_dir(REGISTRATION).is_dir() and below.method_dir(REGISTRATION).is_dir():
+        fits = below
     model = load_model(args.model or seq.dataset.model_name(seq.subject))
-    out = Path(args.out) if args.out else fits
+    out = ResultsLayout(Path(args.out), seq.name) if args.out else fits
     summary = segment_sequence(seq, fits, out, model, seq.dataset.spec["segmentation"],
                                all_cloth=args.all_cloth, use_prior=not args.no_prior)
-    print(f"labels: {out / 'labels'} ({len(summary['frames'])} frames)")
+    print(f"labels: {out.labels_dir} ({len(summary['frames'])} frames)")
     return 0
 
 

@@ -18,12 +18,12 @@ from __future__ import annotations
 import json
 import logging
 import re
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from toolkit.errors import UnderclothError
+from toolkit.specs import load_spec
 
 log = logging.getLogger(__name__)
 
@@ -112,11 +112,13 @@ class Dataset:
     """A dataset root in the layout, or a single sequence folder (`undercloth fit <sequence dir>`).
 
     kind, units and fps come from the arguments, else dataset.json, else (kind)
-    'buff', (units) inferred from the first scan's size, (fps) the data spec.
+    'buff', (units) inferred from the first scan's size, (fps) the data spec;
+    spec, when given, is the data spec already loaded for kind (a worker reopening
+    a sequence gets it with the units and reads neither again).
     """
 
     def __init__(self, root: str | Path, units: str | None = None, kind: str | None = None,
-                 fps: float | None = None):
+                 fps: float | None = None, spec: dict | None = None):
         path = Path(root).expanduser()
         if not path.is_dir():
             raise UnderclothError(f"{path}: no such dataset folder")
@@ -139,6 +141,7 @@ class Dataset:
         self.kind = kind or self.meta.get("kind") or DEFAULT_KIND
         self._units = units or self.meta.get("units")
         self._fps = fps or self.meta.get("fps")
+        self._spec = spec
         if meta_path is None:
             log.info("%s: no dataset.json; kind '%s'", path, self.kind)
 
@@ -151,12 +154,12 @@ class Dataset:
         """The path this dataset was opened from (a root, or a standalone sequence folder)."""
         return self._standalone if self._standalone is not None else self.root
 
-    @cached_property
+    @property
     def spec(self) -> dict:
-        """The data spec of this dataset's kind (weights, protocol; see toolkit.specs)."""
-        from toolkit.specs import load_spec
-
-        return load_spec(self.kind)
+        """The data spec of this dataset's kind (weights, protocol; see toolkit.specs), loaded once."""
+        if self._spec is None:
+            self._spec = load_spec(self.kind)
+        return self._spec
 
     @property
     def fps(self) -> float:

@@ -21,7 +21,8 @@ import numpy as np
 
 from toolkit.errors import UnderclothError
 from toolkit.executor import check_cluster, chunks, run_concurrently, run_tasks, slots
-from toolkit.io_atomic import write_json, write_npy
+from toolkit.io_atomic import write_npy
+from toolkit.results import DETAILED, REGISTRATION, ResultsLayout
 
 log = logging.getLogger(__name__)
 
@@ -51,25 +52,34 @@ class FitOptions:
 
 @dataclass(frozen=True)
 class SequenceRef:
-    """A picklable handle that reopens a sequence in a worker process: dataset path, subject, name and
-    the data spec in use (None = the dataset's kind)."""
+    """A picklable handle that reopens a sequence in a worker process with what was decided once for it:
+    dataset path, subject, name, the dataset's kind, units and its resolved data spec (a dict, defaults
+    filled in), so a worker reads neither the spec nor a scan to infer units again."""
 
     path: str
     subject: str
     name: str
-    spec: str | None = None
+    kind: str
+    units: str
+    spec: dict
 
     @classmethod
-    def of(cls, seq, spec: str | None = None) -> "SequenceRef":
-        """The handle of an open sequence with the spec given to `--spec` (a YAML path made absolute)."""
-        if spec and Path(spec).suffix in (".yaml", ".yml"):
-            spec = str(Path(spec).absolute())
-        return cls(str(Path(seq.dataset.source).absolute()), seq.subject, seq.name, spec)
+    def of(cls, seq) -> "SequenceRef":
+        """The handle of an open sequence (its dataset's spec loaded and units decided here)."""
+        ds = seq.dataset
+        return cls(str(Path(ds.source).absolute()), seq.subject, seq.name, ds.kind, ds.units, ds.spec)
 
     def open(self):
         from toolkit.datasets import Dataset
 
-        return Dataset(self.path, kind=self.spec).sequence(self.subject, self.name)
+        return Dataset(self.path, units=self.units, kind=self.kind, spec=self.spec).sequence(self.subject, self.name)
+
+
+def spec_argument(spec: str | None) -> str | None:
+    """`--spec` as run.json records it: a kind name, or a YAML path made absolute (None: the dataset's kind)."""
+    if spec and Path(spec).suffix in (".yaml", ".yml"):
+        return str(Path(spec).absolute())
+    return spec
 
 
 @dataclass
@@ -108,18 +118,6 @@ def cached_model(name: str):
     return load_model(name)
 
 
-def stage_path(out: Path, stage: str, stem: str, frame: int, ext: str) -> Path:
-    return out / stage / f"{stem}.{frame:06d}.{ext}"
-
-
-def is_done(npz: Path) -> bool:
-    return npz.is_file() and npz.with_suffix(".ply").is_file()
-
-
-def labels_path(out: Path, frame: int) -> Path:
-    return out / "labels" / f"labels.{frame:06d}.npy"
-
-
 def _summary(fit, frame: int, seconds: float) -> dict:
     return {"frame": frame, "seconds": seconds, "energies": fit.energies, "iterations": fit.iterations}
 
@@ -129,11 +127,11 @@ def stage_weights(spec: dict, all_cloth: bool) -> dict:
     `all_cloth_weights` on top in the all-cloth ablation (a copy)."""
     weights = dict(spec["weights"])
     if all_cloth:
-        weights.update(spec.get("all_cloth_weights") or {})
+        weights.update(spec["all_cloth_weights"])
     return weights
 
 
-def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: str, force: bool,
+def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, force: bool,
                    strict: bool) -> list[dict]:
     """Stage 1 task: fit consecutive frames (T_cloth^k, theta_k), warm-started from the previous frame.
 
@@ -144,14 +142,14 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
     has to carry the right pose for unposing the fusion scan, not to hug the cloth."""
     from toolkit.fit.frame import FrameFit, fit_frame
 
-    seq, out = ref.open(), Path(out)
-    model, spec = cached_model(model_name), seq.dataset.spec
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
     joints = seq.init_joints()
-    every_frame = joints is not None and bool(spec.get("initialisation", {}).get("landmarks", False))
+    every_frame = joints is not None and spec["initialisation"]["landmarks"]
     results, prev = [], None
     for frame in frames:
-        npz = stage_path(out, "registration", seq.name, frame, "npz")
-        if is_done(npz) and not force:
+        npz = layout.registration(frame)
+        if layout.is_done(REGISTRATION, frame) and not force:
             prev = FrameFit.load(npz)
             results.append({"frame": frame, "reused": True})
             continue
@@ -178,7 +176,7 @@ def register_chunk(ref: SequenceRef, frames: list[int], out: str, model_name: st
     return results
 
 
-def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
+def segment_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
                    force: bool, first: int, done: list[int]) -> list[dict]:
     """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template
     (from colour, or from geometry and time over the registered frames `done` for untextured scans);
@@ -187,29 +185,29 @@ def segment_frames(ref: SequenceRef, frames: list[int], out: str, model_name: st
     from toolkit.segment.prior import semantic_prior
     from toolkit.segment.sequence import segment_and_write, sequence_appearance, sequence_geometry
 
-    seq, out = ref.open(), Path(out)
-    model, spec = cached_model(model_name), seq.dataset.spec["segmentation"]
-    appearance = None if all_cloth else sequence_appearance(seq, out, out, model, spec, first)
-    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, out, out, model, spec, done)
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec["segmentation"]
+    appearance = None if all_cloth else sequence_appearance(seq, layout, layout, model, spec, first)
+    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, layout, layout, model, spec,
+                                                                                   done)
     prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
     results = []
     for frame in frames:
-        if (labels_path(out, frame).is_file() and not force) or not is_done(
-                stage_path(out, "registration", seq.name, frame, "npz")):
+        if (layout.labels(frame).is_file() and not force) or not layout.is_done(REGISTRATION, frame):
             continue
-        summary = segment_and_write(seq, frame, out, out, model, spec, appearance, prior, edges, all_cloth,
+        summary = segment_and_write(seq, frame, layout, layout, model, spec, appearance, prior, edges, all_cloth,
                                     with_preview=frame == first, geometry=geometry)
         results.append({"frame": frame, **summary})
     return results
 
 
-def frame_labels(out: Path, frame: int, scan) -> np.ndarray:
+def frame_labels(layout: ResultsLayout, frame: int, scan) -> np.ndarray:
     """Labels (P,) of a (cleaned) scan's points from the frame's labels file (file vertex order)."""
-    labels = np.load(labels_path(out, frame))
+    labels = np.load(layout.labels(frame))
     return labels[scan.source_index].astype(np.int64)
 
 
-def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
+def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
                  max_points: int, force: bool) -> dict:
     """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it."""
     from toolkit.body.lbs import pose_body
@@ -217,40 +215,39 @@ def build_fusion(ref: SequenceRef, frames: list[int], out: str, model_name: str,
     from toolkit.fusion import FusionScan, merge, thin, unpose_frame
     from toolkit.scan import Scan, write_ply
 
-    seq, out = ref.open(), Path(out)
-    model, spec = cached_model(model_name), seq.dataset.spec
-    fu_npz = out / "fusion" / "fusion_mesh.npz"
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
     scale = 1.0 / seq.dataset.scale
-    if fu_npz.is_file() and not force:
+    if layout.fusion_mesh.is_file() and not force:
         return {"reused": True}
     t0 = time.perf_counter()
     parts, betas, per_frame = [], [], math.ceil(max_points / len(frames))
     for frame in frames:
-        reg = FrameFit.load(stage_path(out, "registration", seq.name, frame, "npz"))
+        reg = FrameFit.load(layout.registration(frame))
         betas.append(reg.beta)
         scan = seq.load_scan(frame, clean=True)
         posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
-        labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
+        labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(layout, frame, scan)
         part = thin(FusionScan(scan.points, scan.normals, labels, scan.colors, np.full(scan.n_points, frame)),
                     per_frame, seed=frame)
         part.points, part.normals = unpose_frame(part.points, part.normals, posed.vertices, posed.vertex_transforms)
         parts.append(part)
     fused = merge(parts, max_points)
     colors = None if fused.colors is None else np.clip(fused.colors * 255, 0, 255).astype(np.uint8)
-    write_ply(out / "fusion" / "fusion_scan.ply", fused.points * scale, colors=colors, normals=fused.normals)
-    write_npy(out / "fusion" / "fusion_scan_labels.npy", fused.labels.astype(np.int8))
+    write_ply(layout.fusion_scan, fused.points * scale, colors=colors, normals=fused.normals)
+    write_npy(layout.fusion_scan_labels, fused.labels.astype(np.int8))
     t_scan = time.perf_counter() - t0
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
-                 path=str(out / "fusion" / "fusion_scan.ply"))
+                 path=str(layout.fusion_scan))
     fu = fit_frame(canon, model, labels=fused.labels, weights=stage_weights(spec, all_cloth),
                    beta=np.mean(betas, axis=0), zero_pose=True, settings=spec["solver"])
-    fu.save(fu_npz, units=seq.units)
+    fu.save(layout.fusion_mesh, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
             "fusion_mesh_seconds": time.perf_counter() - t0, "energies": fu.energies}
 
 
-def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str, all_cloth: bool,
+def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
                   use_fusion: bool, force: bool) -> list[dict]:
     """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
     shape without fusion) and theta_k, with the labels and l_skin x refine factor; with the spec's
@@ -259,28 +256,27 @@ def refine_frames(ref: SequenceRef, frames: list[int], out: str, model_name: str
     from toolkit.fit.frame import FrameFit, fit_frame
     from toolkit.scan import write_ply
 
-    seq, out = ref.open(), Path(out)
-    model, spec = cached_model(model_name), seq.dataset.spec
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
     weights = stage_weights(spec, all_cloth)
     weights["skin"] *= spec["refine"]["skin_factor"]
-    fu = FrameFit.load(out / "fusion" / "fusion_mesh.npz") if use_fusion else None
+    fu = FrameFit.load(layout.fusion_mesh) if use_fusion else None
     units_scale = 1.0 / seq.dataset.scale
     free_pose = bool(spec["refine"]["free_pose"])
     joints = seq.init_joints() if free_pose else None
     results = []
     for frame in frames:
-        npz = stage_path(out, "detailed", seq.name, frame, "npz")
-        reg_path = stage_path(out, "registration", seq.name, frame, "npz")
-        if (is_done(npz) and not force) or not reg_path.is_file():
+        npz, reg_path = layout.detailed(frame), layout.registration(frame)
+        if (layout.is_done(DETAILED, frame) and not force) or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
         beta = fu.beta if fu is not None else reg.beta
         template = fu.T_Est if fu is not None else model.rest_shape(reg.beta)
         if fu is not None:
             posed = pose_body(model, reg.pose, reg.trans, beta, template).vertices
-            write_ply(stage_path(out, "fusion", seq.name, frame, "ply"), posed * units_scale, model.f)
+            write_ply(layout.posed_fusion(frame), posed * units_scale, model.f)
         scan = seq.load_scan(frame, clean=True)
-        labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(out, frame, scan)
+        labels = np.full(scan.n_points, CLOTH) if all_cloth else frame_labels(layout, frame, scan)
         init = FrameFit(pose=reg.pose, trans=reg.trans, beta=beta, T_Est=template, vertices=reg.vertices,
                         faces=reg.faces)
         t0 = time.perf_counter()
@@ -309,13 +305,11 @@ def _versions() -> dict:
     return out
 
 
-def _previous_timings(path: Path) -> dict:
+def _previous_timings(layout: ResultsLayout) -> dict:
     """Stage timings of an earlier run of the same sequence (kept for stages a resumed run skips)."""
-    import json
-
     try:
-        return json.loads(path.read_text()).get("timings", {})
-    except (OSError, ValueError):
+        return (layout.read_run() or {}).get("timings", {})
+    except UnderclothError:
         return {}
 
 
@@ -337,14 +331,14 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     """Run the five stages on one sequence and write `run.json`; returns its content."""
     from toolkit.body.model import SHIPPED, resolve_model_path
 
-    out = Path(out_root).absolute() / seq.subject / seq.name
-    ref = SequenceRef.of(seq, options.spec)
+    ref = SequenceRef.of(seq)
+    layout = ResultsLayout.of(Path(out_root).absolute(), seq.subject, seq.name)
     model_name = options.model or seq.dataset.model_name(seq.subject)
     if model_name not in SHIPPED:
         model_name = str(resolve_model_path(model_name).absolute())
     cached_model(model_name)
     frames = select_frames(seq.frames, options.frames)
-    spec = seq.dataset.spec
+    spec = ref.spec
     workers = slots(options.workers, options.scheduler)
     size = options.chunk or REGISTRATION_CHUNK
     stages: dict[str, StageLog] = {}
@@ -355,11 +349,11 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
 
     st = stages["registration"] = StageLog()
     t0 = time.perf_counter()
-    res = run_tasks(register_chunk, [(ref, c, str(out), model_name, options.force, options.strict)
+    res = run_tasks(register_chunk, [(ref, c, layout, model_name, options.force, options.strict)
                                      for c in chunks(frames, size)], desc="registration", **kw)
     _collect(st, [r for chunk in res for r in chunk])
     st.seconds = time.perf_counter() - t0
-    done = [f for f in frames if stage_path(out, "registration", seq.name, f, "npz").is_file()]
+    done = [f for f in frames if layout.registration(f).is_file()]
     if not done:
         raise UnderclothError(f"{seq.path}: no frame could be registered; see the warnings above")
 
@@ -368,9 +362,9 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     if not options.all_cloth:
         from toolkit.segment.sequence import sequence_appearance, sequence_geometry
 
-        if sequence_appearance(seq, out, out, cached_model(model_name), spec["segmentation"], done[0]) is None:
-            sequence_geometry(seq, out, out, cached_model(model_name), spec["segmentation"], done)
-    res = run_tasks(segment_frames, [(ref, c, str(out), model_name, options.all_cloth, options.force, done[0], done)
+        if sequence_appearance(seq, layout, layout, cached_model(model_name), spec["segmentation"], done[0]) is None:
+            sequence_geometry(seq, layout, layout, cached_model(model_name), spec["segmentation"], done)
+    res = run_tasks(segment_frames, [(ref, c, layout, model_name, options.all_cloth, options.force, done[0], done)
                                      for c in chunks(done, math.ceil(len(done) / workers))],
                     desc="segmentation", **kw)
     st.fitted = sum(len(r) for r in res)
@@ -383,7 +377,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     st = stages["fusion"] = StageLog()
     t0 = time.perf_counter()
     if use_fusion:
-        info = run_tasks(build_fusion, [(ref, fusion_frames, str(out), model_name, options.all_cloth,
+        info = run_tasks(build_fusion, [(ref, fusion_frames, layout, model_name, options.all_cloth,
                                          options.max_fusion_points, options.force)], desc="fusion", **kw)[0]
         st.energies = info.get("energies", {})
         st.fitted = 0 if info.get("reused") else 1
@@ -394,17 +388,17 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
 
     st = stages["refinement"] = StageLog()
     t0 = time.perf_counter()
-    res = run_tasks(refine_frames, [(ref, c, str(out), model_name, options.all_cloth, use_fusion, options.force)
+    res = run_tasks(refine_frames, [(ref, c, layout, model_name, options.all_cloth, use_fusion, options.force)
                                     for c in chunks(done, math.ceil(len(done) / (workers * 2)))],
                     desc="refinement", **kw)
     _collect(st, [r for chunk in res for r in chunk])
     st.seconds = time.perf_counter() - t0
 
-    previous = _previous_timings(out / "run.json")
+    previous = _previous_timings(layout)
     timings = {k: (previous[k] if v.fitted == 0 and k in previous else v.seconds) for k, v in stages.items()}
     run = {
         "subject": seq.subject, "sequence": seq.name, "dataset": ref.path,
-        "kind": seq.kind, "spec": ref.spec, "units": seq.units, "fps": seq.fps, "model": model_name,
+        "kind": seq.kind, "spec": spec_argument(options.spec), "units": seq.units, "fps": seq.fps, "model": model_name,
         "settings": {**asdict(options), "weights": spec["weights"],
                      "fusion_refinement_weights": stage_weights(spec, options.all_cloth), "refine": spec["refine"],
                      "fusion": spec["fusion"]},
@@ -416,7 +410,7 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
         "warnings": [w for v in stages.values() for w in v.warnings],
         "reused": {k: v.reused for k, v in stages.items()},
     }
-    write_json(out / "run.json", run)
+    layout.write_run(run)
     return run
 
 

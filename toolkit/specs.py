@@ -1,9 +1,10 @@
 """Data specs: the YAML files in data_specs/ that hold every dataset and protocol number.
 
 `load_spec(kind)` reads `data_specs/<kind>.yaml` (or a path to a YAML file),
-resolves `extends:`, and checks the result against `data_specs/schema.yaml`:
-an unknown or misspelt key, a wrong type or a missing required key is an
-`UnderclothError` naming the key and the file.
+resolves `extends:`, fills in the schema's `default:` entries, and checks the
+result against `data_specs/schema.yaml`: an unknown or misspelt key, a wrong
+type or a missing required key is an `UnderclothError` naming the key and the
+file. The result is complete: code reads every key it uses with `spec[key]`.
 """
 
 from __future__ import annotations
@@ -121,15 +122,19 @@ def _merge(base, over, rule: dict):
     return over
 
 
-def _with_defaults(value: dict, rule: dict) -> dict:
-    """`value` (a dict checked against `rule`) with every absent key that has a `default:` filled in,
-    recursively into the dicts it holds."""
+def _fill_defaults(value: dict, rule: dict) -> dict:
+    """`value` with every absent key of a dict rule set from its `default:` (or from the sibling key named by
+    `default_from:`), in nested dicts too (a copy)."""
+    out = dict(value)
     for key, sub in rule.get("keys", {}).items():
-        if key not in value and "default" in sub:
-            value[key] = copy.deepcopy(sub["default"])
-        if sub.get("type") == "dict" and isinstance(value.get(key), dict):
-            value[key] = _with_defaults(value[key], sub)
-    return value
+        if key not in out:
+            if "default" in sub:
+                out[key] = copy.deepcopy(sub["default"])
+            elif "default_from" in sub and sub["default_from"] in out:
+                out[key] = copy.deepcopy(out[sub["default_from"]])
+        if sub.get("type") == "dict" and isinstance(out.get(key), dict):
+            out[key] = _fill_defaults(out[key], sub)
+    return out
 
 
 def _resolve_path(kind: str | Path) -> Path:
@@ -146,7 +151,8 @@ def _resolve_path(kind: str | Path) -> Path:
 
 
 def load_spec(kind: str | Path) -> dict:
-    """The validated spec for `kind` (a name in data_specs/ or a .yaml path), `extends:` resolved.
+    """The validated spec for `kind` (a name in data_specs/ or a .yaml path), `extends:` resolved and the
+    schema's defaults filled in.
 
     The result carries `kind` (the name asked for) and `path` (the file read).
     """
@@ -168,8 +174,9 @@ def load_spec(kind: str | Path) -> dict:
     merged: dict = {}
     for _, data in reversed(chain):
         merged = _merge(merged, {k: v for k, v in data.items() if k != "extends"}, schema)
+    merged = _fill_defaults(merged, schema)
     _check(merged, schema, "", path, required=True)
-    merged = _with_defaults(copy.deepcopy(merged), schema)
+    merged = copy.deepcopy(merged)
     merged["kind"] = Path(kind).stem
     merged["path"] = str(path)
     return merged

@@ -126,11 +126,11 @@ def run_case(model: BodyModel, case: str, frame: SyntheticFrame, **kw) -> dict:
     """Fit one frame for a case and return its errors (mm) and time (s): naked (naked scan, all skin),
     register (clothed scan, all skin: T_cloth), clothed (ground-truth labels), naive (clothed scan as if
     naked, shape space only)."""
-    from toolkit.fit.frame import default_settings, fit_frame
+    from toolkit.fit.frame import fit_frame
 
     labels = frame.labels if case == "clothed" else None
     if case == "naive":
-        kw = dict(kw, settings=dict(kw.get("settings") or default_settings(), iterations_free=0))
+        kw = dict(kw, settings=dict(kw["settings"], iterations_free=0))
     t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_frame(frame.scan, model, labels=labels, **kw)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     model = load_model(args.model)
     cases = args.cases.split(",")
     warm = synthetic_frame(model, np.random.default_rng(10_000), 5000)
-    run_case(model, "naked", warm)  # first use builds the per-model caches and imports Open3D
+    run_case(model, "naked", warm, **fit_kw)  # first use builds the per-model caches and imports Open3D
     profiler = None
     if args.profile:
         from pyinstrument import Profiler

@@ -14,12 +14,13 @@ stage (from run.json's timings) in which each sampled peak fell.
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from toolkit.results import ResultsLayout
 
 _MEASURE = ("import resource, subprocess, sys; log = open(sys.argv[1], 'w'); "
             "rc = subprocess.call(sys.argv[2:], stdout=log, stderr=subprocess.STDOUT); "
@@ -48,9 +49,9 @@ def peak_memory(argv: list[str], log: Path, period_s: float = 0.2) -> dict:
             "tree_mb": max((b for _, b in samples), default=0) / 2**20, "samples": samples}
 
 
-def stage_peaks(samples: list[tuple[float, int]], run_json: Path, seconds: float) -> dict[str, float]:
-    """Peak sampled RSS (MB) per stage, the stages placed back to back before the run's end by their timings."""
-    timings = json.loads(run_json.read_text())["timings"]
+def stage_peaks(samples: list[tuple[float, int]], timings: dict, seconds: float) -> dict[str, float]:
+    """Peak sampled RSS (MB) per stage, the stages placed back to back before the run's end by their timings
+    (run.json's `timings`)."""
     stages = [k for k in ("registration", "segmentation", "fusion", "refinement") if k in timings]
     start = seconds - sum(timings[k] for k in stages)
     peaks, edge = {"setup": 0.0}, start
@@ -107,9 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((n, r))
         print(f"  {n} frames: {r['seconds']:.0f} s, peak RSS {r['max_process_mb']:.0f} MB (largest process), "
               f"{r['tree_mb']:.0f} MB (process tree, sampled)", flush=True)
-        run_json = next(fit_out.glob("*/*/run.json"), None)
-        if run_json is not None:
-            peaks = stage_peaks(r["samples"], run_json, r["seconds"])
+        runs = ResultsLayout.runs(fit_out)
+        if runs:
+            peaks = stage_peaks(r["samples"], runs[0].read_run()["timings"], r["seconds"])
             print("  sampled peak per stage (MB): " + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()), flush=True)
     print("\nframes  wall_s  peak_rss_process_MB  peak_rss_tree_MB")
     for n, r in rows:

@@ -66,10 +66,12 @@ def throughput(ref, frames: list[int], model_name: str, workers: int, chunk: int
     """Wall seconds of the pipeline's registration stage over frames (into a scratch results folder)."""
     from toolkit.executor import chunks, run_tasks
     from toolkit.pipeline import register_chunk
+    from toolkit.results import ResultsLayout
 
     with tempfile.TemporaryDirectory(prefix="bench_register_") as out:
+        layout = ResultsLayout.of(out, ref.subject, ref.name)
         t0 = time.perf_counter()
-        run_tasks(register_chunk, [(ref, c, out, model_name, True, True) for c in chunks(frames, chunk)],
+        run_tasks(register_chunk, [(ref, c, layout, model_name, True, True) for c in chunks(frames, chunk)],
                   workers=workers, desc="registration")
         return time.perf_counter() - t0
 
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 
         profiler = Profiler()
     rows = latency(seq, frames, model, spec, profiler)
-    wall = throughput(SequenceRef.of(seq, args.spec), frames, model_name, args.workers, args.chunk)
+    wall = throughput(SequenceRef.of(seq), frames, model_name, args.workers, args.chunk)
 
     warm = [r for r in rows if not r["cold"]]
     cold = [r for r in rows if r["cold"]]

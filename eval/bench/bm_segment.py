@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
+from toolkit.results import ResultsLayout
 from toolkit.segment.appearance import CLASS_NAMES
 
 
@@ -39,7 +39,7 @@ def template_for(seq, frame: int, fits: str | None) -> np.ndarray:
     from toolkit.scan import read_mesh
 
     if fits:
-        path = Path(fits) / seq.subject / seq.name / "registration" / f"{seq.name}.{frame:06d}.ply"
+        path = ResultsLayout.of(fits, seq.subject, seq.name).registration(frame, "ply")
     else:
         path = seq.gt_body_path(frame)
     return read_mesh(path)[0] * seq.dataset.scale, path

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.io_atomic import atomic_path
+from toolkit.results import REGISTRATION, ResultsLayout
 
 METHOD_ROWS = ["naive", "visible_skin", "all_cloth/detailed", "fusion", "detailed"]
 
@@ -58,7 +59,8 @@ def _generate(root: Path, kind: str, plan: Plan, garments, actions, seed: int) -
 
 def _share_registration(src: Path, dst: Path) -> None:
     """The all-cloth ablation registers exactly like the method (every point skin): reuse those files."""
-    for reg in src.glob("*/*/registration"):
+    for layout in ResultsLayout.runs(src):
+        reg = layout.method_dir(REGISTRATION)
         target = dst / reg.relative_to(src)
         if not target.is_dir():
             shutil.copytree(reg, target)

@@ -15,13 +15,12 @@ spec's `solver:` mapping.
 
 from __future__ import annotations
 
-import copy
 import logging
 import time
 import zipfile
 import zlib
 from dataclasses import dataclass, field
-from functools import lru_cache, partial
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -86,23 +85,6 @@ class FrameFit:
                    energies=dict(zip(d["energy_names"].tolist(), d["energy_values"].tolist())),
                    iterations=int(d["iterations"]),
                    timings=dict(zip(d["timing_names"].tolist(), d["timing_values"].tolist())))
-
-
-@lru_cache(maxsize=1)
-def _buff_spec() -> dict:
-    from toolkit.specs import load_spec
-
-    return load_spec("buff")
-
-
-def default_settings() -> dict:
-    """The `solver:` settings of the BUFF data spec (a copy)."""
-    return copy.deepcopy(_buff_spec()["solver"])
-
-
-def default_weights() -> dict:
-    """The BUFF objective weights (skin, outside, fit, cpl, prior) (a copy)."""
-    return dict(_buff_spec()["weights"])
 
 
 @dataclass
@@ -185,7 +167,7 @@ def _problem(scan: Scan, model: BodyModel, is_skin: np.ndarray, w: dict, s: dict
                     K=_coupling(model, s, w["cpl"], unit), pose_sigma=_pose_sigma(model, s), pose_free=pose_free,
                     free=_free_mask(model, fix_pose, fix_beta), fix_beta=fix_beta,
                     proxy=_proxy(model, int(s["proxy_vertices"])),
-                    joints=joints if joints is not None and w.get("joints", 0) > 0 else None)
+                    joints=joints if joints is not None and w["joints"] > 0 else None)
 
 
 def _part_factors(model: BodyModel, factors: dict) -> np.ndarray:
@@ -286,7 +268,7 @@ def _data_terms(prob: _Problem, body, sigma: float, reverse: bool, vertex_ids: n
             full[vertex_ids[skin_v]] = True
             fit_w = _cloth_weights(prob, full)[vertex_ids]
         out.extend(T.cloth_terms(body, targets, normals, near & ~prob.scan_is_skin[idx], fit_w,
-                                 w["outside"], w["fit"], unit, s.get("fit_sigma_m")))
+                                 w["outside"], w["fit"], unit, s["fit_sigma_m"]))
     return out
 
 
@@ -474,35 +456,34 @@ def _free_mask(model: BodyModel, fix_pose: bool, fix_beta: bool) -> np.ndarray:
     return free
 
 
-def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, weights: dict | None = None,
+def fit_frame(scan: Scan, model: BodyModel, labels: np.ndarray | None = None, *, weights: dict, settings: dict,
               init: FrameFit | None = None, template: np.ndarray | None = None, beta: np.ndarray | None = None,
               fix_beta: bool = False, zero_pose: bool = False, joints: np.ndarray | None = None,
-              settings: dict | None = None, seed: int = 0, fix_pose: bool = False) -> FrameFit:
+              seed: int = 0, fix_pose: bool = False) -> FrameFit:
     """Fit the body model to one scan (metres).
 
     labels (P,) int per scan point (0 skin, else a garment; None = all skin);
-    weights {skin, outside, fit, cpl, prior[, joints]} (None = BUFF spec); init a previous
+    weights {skin, outside, fit, cpl, prior, joints} (a data spec's `weights`); init a previous
     FrameFit (warm start of pose, trans, beta and T_Est); template (N, 3) initial
     T_Est (e.g. T_Fu); beta (B,) initial shape, kept with fix_beta; zero_pose
     solves T_Est and beta on a canonical (unposed) scan with no pose and no
     translation; joints (J, 3) given landmarks for the pose initialisation (NaN
     = unknown), also a term of every globals evaluation when weights["joints"] > 0;
-    settings the spec's `solver:` mapping (None = BUFF spec); fix_pose keeps the
+    settings a data spec's `solver:` mapping; fix_pose keeps the
     pose and translation of `init` (detail refinement on the registration's pose).
     """
     from threadpoolctl import threadpool_limits
 
-    s = default_settings() if settings is None else settings
-    with threadpool_limits(limits=int(s["blas_threads"]), user_api="blas"):
-        return _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed,
-                          fix_pose)
+    with threadpool_limits(limits=int(settings["blas_threads"]), user_api="blas"):
+        return _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, settings,
+                          seed, fix_pose)
 
 
 def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zero_pose, joints, s, seed, fix_pose):
     """fit_frame's body, run with the BLAS thread limit in place."""
     t_start, c_start = time.perf_counter(), time.process_time()
 
-    w = dict(default_weights() if weights is None else weights)
+    w = dict(weights)
     if scan.n_points == 0:
         raise UnderclothError(f"{scan.path or 'scan'}: no points to fit; check the scan file")
     labels = np.zeros(scan.n_points, dtype=np.int64) if labels is None else np.asarray(labels).reshape(-1)
@@ -576,11 +557,11 @@ def _fit_frame(scan, model, labels, weights, init, template, beta, fix_beta, zer
     timings["globals"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     free = prob.free.copy()
-    if not s.get("free_form_pose", True) or (init is not None and not s.get("warm_free_form_pose", True)):
+    if not s["free_form_pose"] or (init is not None and not s["warm_free_form_pose"]):
         free[:3 * model.n_joints + 3] = False
     n_free = s["iterations_free"]
     if init is not None and not hold_pose:
-        n_free = s.get("iterations_free_warm", n_free)
+        n_free = s["iterations_free_warm"]
     state, energy, terms, n_it = _iterate(prob, partial(_evaluate, prob, with_globals=bool(free.any())), state,
                                           n_free, sig[-1:], True, free, model.n_vertices)
     iters += n_it

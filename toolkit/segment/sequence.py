@@ -1,6 +1,7 @@
 """Segment every frame of a sequence from its registered templates; write labels, the appearance model, a preview.
 
-Outputs under `<out>/labels/`: `labels.<NNNNNN>.npy` (one int8 label per scan
+Registrations are read from, and labels written to, results layouts (toolkit.results; the same one in
+`undercloth fit`). Outputs under `<out>/labels/`: `labels.<NNNNNN>.npy` (one int8 label per scan
 vertex, file order), `vertex_labels.<NNNNNN>.npy` (one per template vertex),
 `appearance.npz` + `appearance.json` (the fitted colour model),
 `labels.<NNNNNN>.png` (the first frame's labelled template, front and back,
@@ -23,6 +24,7 @@ from tqdm import tqdm
 
 from toolkit.errors import UnderclothError
 from toolkit.io_atomic import write_json, write_npy
+from toolkit.results import REGISTRATION, ResultsLayout
 from toolkit.segment.appearance import CLASS_NAMES, Appearance, fit_appearance
 from toolkit.segment.frame import segment_frame
 from toolkit.segment.geometric import SequenceGeometry, combine_frames, frame_geometry, segment_geometric
@@ -30,16 +32,11 @@ from toolkit.segment.geometric import SequenceGeometry, combine_frames, frame_ge
 log = logging.getLogger(__name__)
 
 
-def template_path(fits_dir: Path, stem: str, frame: int) -> Path:
-    """`<fits>/registration/<stem>.<NNNNNN>.ply`."""
-    return Path(fits_dir) / "registration" / f"{stem}.{frame:06d}.ply"
-
-
-def registered_template(fits_dir: Path, stem: str, frame: int, n_vertices: int, scale: float) -> np.ndarray:
-    """Vertices (N, 3) in metres of the registered template `<fits>/registration/<stem>.<NNNNNN>.ply`."""
+def registered_template(fits: ResultsLayout, frame: int, n_vertices: int, scale: float) -> np.ndarray:
+    """Vertices (N, 3) in metres of the frame's registered template (its registration .ply)."""
     from toolkit.scan import read_mesh
 
-    path = template_path(fits_dir, stem, frame)
+    path = fits.registration(frame, "ply")
     if not path.is_file():
         raise UnderclothError(f"{path}: no registered template for frame {frame:06d}; run the registration stage "
                               "(`undercloth fit`) first or point --fits at its results folder")
@@ -64,43 +61,44 @@ def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray,
     save_panels(path, panels, title, label_legend(CLASS_NAMES))
 
 
-def sequence_appearance(seq, fits_dir: Path, out_dir: Path, model, spec: dict, frame: int) -> Appearance | None:
-    """The colour model of a sequence: `<out_dir>/labels/appearance.npz` if it exists, else fitted on `frame`
+def sequence_appearance(seq, fits: ResultsLayout, out: ResultsLayout, model, spec: dict,
+                        frame: int) -> Appearance | None:
+    """The colour model of a sequence: `out`'s appearance.npz if it exists, else fitted on `frame`
     (the first frame) and saved there; None when the scans have no colour."""
     from toolkit.body.parts import semantic_groups
     from toolkit.segment.appearance import load_appearance
 
-    path = Path(out_dir) / "labels" / "appearance.npz"
+    path = out.appearance
     if path.is_file():
         return load_appearance(path)
     scan = seq.load_scan(frame)
     if scan.colors is None:
         log.info("%s: scans have no colour; skin is found from geometry and time", seq.path)
         return None
-    V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
+    V = registered_template(fits, frame, model.n_vertices, seq.dataset.scale)
     appearance = fit_appearance(scan, V, semantic_groups(model), spec)
     appearance.save(path)
     return appearance
 
 
-def sequence_geometry(seq, fits_dir: Path, out_dir: Path, model, spec: dict,
+def sequence_geometry(seq, fits: ResultsLayout, out: ResultsLayout, model, spec: dict,
                       frames: list[int]) -> SequenceGeometry:
-    """The hug and slide of an untextured sequence: `<out_dir>/labels/geometry.npz` if it exists, else
+    """The hug and slide of an untextured sequence: `out`'s geometry.npz if it exists, else
     measured on up to `segmentation.geometric.frames` registered frames spread over `frames` and saved."""
-    path = Path(out_dir) / "labels" / "geometry.npz"
+    path = out.geometry
     if path.is_file():
         return SequenceGeometry.load(path)
     geo = spec["geometric"]
     pick = np.unique(np.round(np.linspace(0, len(frames) - 1, min(int(geo["frames"]), len(frames)))).astype(int))
     used = [frames[i] for i in pick]
     per_frame = [frame_geometry(seq.load_scan(f).points, registered_template(
-        fits_dir, seq.name, f, model.n_vertices, seq.dataset.scale), model.f, geo) for f in used]
+        fits, f, model.n_vertices, seq.dataset.scale), model.f, geo) for f in used]
     result = combine_frames(per_frame, used, model.n_vertices)
     result.save(path)
     return result
 
 
-def segment_and_write(seq, frame: int, fits_dir: Path, out_dir: Path, model, spec: dict,
+def segment_and_write(seq, frame: int, fits: ResultsLayout, out: ResultsLayout, model, spec: dict,
                       appearance: Appearance | None, prior: np.ndarray | None, edges: np.ndarray,
                       all_cloth: bool = False, with_preview: bool = False,
                       geometry: SequenceGeometry | None = None) -> dict:
@@ -109,29 +107,28 @@ def segment_and_write(seq, frame: int, fits_dir: Path, out_dir: Path, model, spe
     Without an appearance model, a sequence geometry segments the frame from geometry and time (and
     writes the frame's skin confidence)."""
     t0 = time.perf_counter()
-    labels_dir = Path(out_dir) / "labels"
     scan = seq.load_scan(frame)
-    V = registered_template(fits_dir, seq.name, frame, model.n_vertices, seq.dataset.scale)
+    V = registered_template(fits, frame, model.n_vertices, seq.dataset.scale)
     if appearance is None and geometry is not None and not all_cloth:
         seg, confidence = segment_geometric(scan, V, model.f, geometry, prior, spec, edges)
-        write_npy(labels_dir / f"skin_confidence.{frame:06d}.npy", confidence.astype(np.float16))
+        write_npy(out.skin_confidence(frame), confidence.astype(np.float16))
     else:
         seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
-    write_npy(labels_dir / f"vertex_labels.{frame:06d}.npy", seg.vertex_labels.astype(np.int8))
-    write_npy(labels_dir / f"labels.{frame:06d}.npy", seg.point_labels.astype(np.int8))
+    write_npy(out.vertex_labels(frame), seg.vertex_labels.astype(np.int8))
+    write_npy(out.labels(frame), seg.point_labels.astype(np.int8))
     if with_preview:
         title = (f"{seq.subject}/{seq.name} frame {frame}: skin / cloth segmentation"
                  + (" (all cloth)" if all_cloth else ""))
-        preview(labels_dir / f"labels.{frame:06d}.png", V, model.f, seg.vertex_labels, title, scan, seg.point_labels)
+        preview(out.labels_preview(frame), V, model.f, seg.vertex_labels, title, scan, seg.point_labels)
     counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
     return {"seconds": time.perf_counter() - t0, "points": dict(zip(CLASS_NAMES, map(int, counts)))}
 
 
-def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_cloth: bool = False,
+def segment_sequence(seq, fits: ResultsLayout, out: ResultsLayout, model, spec: dict, all_cloth: bool = False,
                      use_prior: bool = True, frames: list[int] | None = None) -> dict:
-    """Segment the scans of a `toolkit.datasets.Sequence` (all frames, or `frames`) and write `<out_dir>/labels/`.
+    """Segment the scans of a `toolkit.datasets.Sequence` (all frames, or `frames`) and write `out`'s labels.
 
-    fits_dir: the sequence's results folder holding `registration/`; model:
+    fits: the results holding the sequence's registration; model:
     the BodyModel the registration used; spec: the data spec's `segmentation`
     section. Frames without a registered template are skipped with a
     warning (an error when none has one). The appearance model is fitted on
@@ -141,28 +138,27 @@ def segment_sequence(seq, fits_dir: Path, out_dir: Path, model, spec: dict, all_
     from toolkit.segment.prior import semantic_prior
 
     frames = list(seq.frames if frames is None else frames)
-    have = [f for f in frames if template_path(fits_dir, seq.name, f).is_file()]
+    have = [f for f in frames if fits.registration(f, "ply").is_file()]
     if not have:
-        registered_template(fits_dir, seq.name, frames[0], model.n_vertices, seq.dataset.scale)
+        registered_template(fits, frames[0], model.n_vertices, seq.dataset.scale)
     if len(have) < len(frames):
         log.warning("%s: %d of %d frames have no registered template in %s; segmenting the other %d",
-                    seq.path, len(frames) - len(have), len(frames), Path(fits_dir) / "registration", len(have))
+                    seq.path, len(frames) - len(have), len(frames), fits.method_dir(REGISTRATION), len(have))
     frames = have
-    labels_dir = Path(out_dir) / "labels"
     edges = mesh_edges(model.f)
     prior = semantic_prior(model, spec) if use_prior else None
-    appearance = None if all_cloth else sequence_appearance(seq, fits_dir, out_dir, model, spec, frames[0])
-    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, fits_dir, out_dir, model,
-                                                                                   spec, frames)
+    appearance = None if all_cloth else sequence_appearance(seq, fits, out, model, spec, frames[0])
+    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, fits, out, model, spec,
+                                                                                   frames)
     summary = {"sequence": f"{seq.subject}/{seq.name}", "all_cloth": all_cloth, "prior": use_prior,
                "settings": spec, "frames": {}}
     if appearance is not None:
         summary["appearance"] = appearance.to_dict()
     for k, frame in enumerate(tqdm(frames, desc=f"segment {seq.name}", unit="frame")):
-        summary["frames"][f"{frame:06d}"] = segment_and_write(seq, frame, fits_dir, out_dir, model, spec, appearance,
+        summary["frames"][f"{frame:06d}"] = segment_and_write(seq, frame, fits, out, model, spec, appearance,
                                                               prior, edges, all_cloth, with_preview=k == 0,
                                                               geometry=geometry)
-    write_json(labels_dir / "segment.json", summary)
+    write_json(out.segment_summary, summary)
     log.info("%s/%s: %d frames labelled (%s) in %s", seq.subject, seq.name, len(frames),
-             "all cloth" if all_cloth or appearance is None else "segmented", labels_dir)
+             "all cloth" if all_cloth or appearance is None else "segmented", out.labels_dir)
     return summary
