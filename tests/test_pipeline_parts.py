@@ -76,7 +76,7 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
 
 
 def test_all_cloth_ablation_takes_the_spec_all_cloth_weights():
-    from toolkit.pipeline import stage_weights
+    from toolkit.tasks import stage_weights
     from toolkit.specs import load_spec
 
     spec = load_spec("buff")

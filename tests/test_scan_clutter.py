@@ -92,12 +92,12 @@ def model():
 
 def _fit_error(path, frame, model):
     from eval.bench.bm_fit import surface_error
-    from toolkit.fit.frame import fit_frame
+    from toolkit.fit.stages import register_frame
     from toolkit.specs import load_spec
 
     spec = load_spec("buff")
     scan, counts = read_clean_scan(path)
-    fit = fit_frame(scan, model, weights=spec["weights"], settings=spec["solver"])
+    fit = register_frame(scan, model, spec["weights"], spec["solver"])
     return surface_error(frame.body, fit.vertices, model.f).mean(), fit, counts
 
 

@@ -136,7 +136,7 @@ def _run_fit(args) -> int:
         for w in run["warnings"]:
             print(f"  warning: {w}")
     if args.baselines is not None:
-        from eval.baselines import BASELINES, run_baselines
+        from toolkit.pipeline import BASELINES, run_baselines
 
         run_baselines(args.out, tuple(args.baselines) or BASELINES, workers=args.workers,
                       scheduler=args.scheduler, force=args.force)

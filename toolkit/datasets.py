@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -421,6 +422,29 @@ def _load_npz(path: Path, keys: tuple[str, ...]) -> dict:
             return {k: data[k] for k in keys}
     except (OSError, ValueError) as exc:
         raise UnderclothError(f"{path}: cannot read the arrays ({exc})") from exc
+
+
+@dataclass(frozen=True)
+class SequenceRef:
+    """A picklable handle that reopens a sequence in a worker process with what was decided once for it:
+    dataset path, subject, name, the dataset's kind, units and its resolved data spec (a dict, defaults
+    filled in), so a worker reads neither the spec nor a scan to infer units again."""
+
+    path: str
+    subject: str
+    name: str
+    kind: str
+    units: str
+    spec: dict
+
+    @classmethod
+    def of(cls, seq: Sequence) -> "SequenceRef":
+        """The handle of an open sequence (its dataset's spec loaded and units decided here)."""
+        ds = seq.dataset
+        return cls(str(Path(ds.source).absolute()), seq.subject, seq.name, ds.kind, ds.units, ds.spec)
+
+    def open(self) -> Sequence:
+        return Dataset(self.path, units=self.units, kind=self.kind, spec=self.spec).sequence(self.subject, self.name)
 
 
 def open_sequence(path: str | Path, units: str | None = None, kind: str | None = None) -> Sequence:

@@ -122,17 +122,16 @@ def surface_error(points: np.ndarray, V: np.ndarray, F: np.ndarray, signed: bool
     return np.where(np.einsum("ij,ij->i", points - cl.points, cl.normal) > 0, -cl.dist, cl.dist)
 
 
-def run_case(model: BodyModel, case: str, frame: SyntheticFrame, **kw) -> dict:
+def run_case(model: BodyModel, case: str, frame: SyntheticFrame, weights: dict, settings: dict) -> dict:
     """Fit one frame for a case and return its errors (mm) and time (s): naked (naked scan, all skin),
     register (clothed scan, all skin: T_cloth), clothed (ground-truth labels), naive (clothed scan as if
-    naked, shape space only)."""
-    from toolkit.fit.frame import fit_frame
+    naked, shape space only), with a data spec's weights and solver settings."""
+    from toolkit.fit.stages import register_frame
 
     labels = frame.labels if case == "clothed" else None
-    if case == "naive":
-        kw = dict(kw, settings=dict(kw["settings"], iterations_free=0))
+    settings = dict(settings, iterations_free=0) if case == "naive" else settings
     t0, c0 = time.perf_counter(), time.process_time()
-    fit = fit_frame(frame.scan, model, labels=labels, **kw)
+    fit = register_frame(frame.scan, model, weights, settings, labels)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
     err = surface_error(frame.body, fit.vertices, model.f, signed=True)
     out = {"time_s": dt, "cpu_s": dc, "iterations": fit.iterations,

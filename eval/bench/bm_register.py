@@ -40,7 +40,7 @@ def ensure_data(root: Path, seconds: float = 1.0) -> Path:
 def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[dict]:
     """Fit frames (list of frame numbers) in order, warm-started: per frame wall, CPU and scan-to-fit (mm)."""
     from eval.bench.bm_fit import surface_error
-    from toolkit.fit.frame import fit_frame
+    from toolkit.fit.stages import register_frame
 
     rows, prev = [], None
     for frame in frames:
@@ -48,7 +48,7 @@ def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[di
         if profiler is not None:
             profiler.start()
         t0, c0 = time.perf_counter(), time.process_time()
-        fit = fit_frame(scan, model, weights=spec["weights"], init=prev, settings=spec["solver"])
+        fit = register_frame(scan, model, spec["weights"], spec["solver"], previous=prev)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if profiler is not None:
             profiler.stop()
@@ -65,7 +65,7 @@ def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[di
 def throughput(ref, frames: list[int], model_name: str, workers: int, chunk: int) -> float:
     """Wall seconds of the pipeline's registration stage over frames (into a scratch results folder)."""
     from toolkit.executor import chunks, run_tasks
-    from toolkit.pipeline import register_chunk
+    from toolkit.tasks import register_chunk
     from toolkit.results import ResultsLayout
 
     with tempfile.TemporaryDirectory(prefix="bench_register_") as out:
@@ -77,8 +77,9 @@ def throughput(ref, frames: list[int], model_name: str, workers: int, chunk: int
 
 
 def main(argv: list[str] | None = None) -> int:
-    from toolkit.datasets import Dataset
-    from toolkit.pipeline import REGISTRATION_CHUNK, SequenceRef, cached_model, select_frames
+    from toolkit.datasets import Dataset, SequenceRef
+    from toolkit.pipeline import REGISTRATION_CHUNK, select_frames
+    from toolkit.tasks import cached_model
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="out/bench_register/data",

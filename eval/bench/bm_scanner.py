@@ -101,14 +101,14 @@ def fit_variant(path: Path, model, spec: dict, body: np.ndarray, clean_points: n
     """Read, clean and cold-fit one variant file; errors (mm) against the ground-truth body (N, 3) and
     the clean scan's points (P, 3), both moved by `rigid` when the variant was."""
     from eval.bench.bm_fit import surface_error
-    from toolkit.fit.frame import fit_frame
+    from toolkit.fit.stages import register_frame
     from toolkit.scan import read_clean_scan
 
     t0 = time.perf_counter()
     scan, counts = read_clean_scan(path, None, spec["cleaning"])
     t_read = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fit = fit_frame(scan, model, weights=spec["weights"], settings=spec["solver"])
+    fit = register_frame(scan, model, spec["weights"], spec["solver"])
     t_fit = time.perf_counter() - t0
     if rigid is not None:
         R, pivot, shift = rigid
@@ -123,7 +123,8 @@ def fit_variant(path: Path, model, spec: dict, body: np.ndarray, clean_points: n
 def main(argv: list[str] | None = None) -> int:
     from eval.bench.bm_register import ensure_data
     from toolkit.datasets import Dataset
-    from toolkit.pipeline import cached_model, select_frames
+    from toolkit.pipeline import select_frames
+    from toolkit.tasks import cached_model
     from toolkit.scan import read_mesh, read_ply, write_ply
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -102,9 +102,8 @@ def ordering_check(results_json: Path) -> list[str]:
 def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, scheduler: str = "local",
                   resolution: int | None = None, seed: int = 0) -> Path:
     """Run the whole benchmark into `out` and return the path of its report.md."""
-    from eval.baselines import run_baselines
     from eval.report import run_eval
-    from toolkit.pipeline import FitOptions, fit_path
+    from toolkit.pipeline import FitOptions, fit_path, run_baselines
 
     plan = QUICK if quick else FULL
     if resolution:

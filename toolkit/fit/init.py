@@ -1,0 +1,147 @@
+"""A frame's first state: every way the fit of a scan finds where to start from.
+
+- `warm_state`: a previous fit's pose, translation, beta and T_Est (the previous frame of a sequence, or
+  the registration's pose with the fusion shape T_Fu for the refinement).
+- `rest_state`: the zero pose at the origin (the fusion mesh, fitted to the canonical fusion scan).
+- `from_joints`: given 3-D landmarks (init_joints.npz; the INRIA protocol): root by Procrustes, then
+  Gauss-Newton on the joints.
+- `automatic`: no previous frame and no landmarks: upright, feet on the scan's floor, facing either way
+  along the scan's thinnest horizontal axis; a few globals iterations on each and the better kept.
+
+`registration_start` chooses among them for stage 1 and returns the objective a cold start aligns with
+first (every point skin; toolkit.fit.objective.all_skin_objective).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from toolkit.body.model import BodyModel
+from toolkit.errors import UnderclothError
+from toolkit.fit import terms as T
+from toolkit.fit.frame import FrameFit, iterate
+from toolkit.fit.objective import Objective, all_skin_objective, evaluate_proxy, joint_depth
+from toolkit.fit.solver import solve_step
+from toolkit.scan import Scan
+
+
+def warm_state(model: BodyModel, pose: np.ndarray, trans: np.ndarray, beta: np.ndarray,
+               T_est: np.ndarray) -> T.BodyState:
+    """The state of a previous fit: pose (J, 3), trans (3,), beta (B,), T_Est (N, 3) (copies)."""
+    beta = np.asarray(beta, dtype=np.float64).reshape(model.n_betas).copy()
+    return T.BodyState(np.asarray(pose, dtype=np.float64).reshape(model.n_joints, 3).copy(),
+                       np.asarray(trans, dtype=np.float64).copy(), beta,
+                       np.asarray(T_est, dtype=np.float64) - model.rest_shape(beta))
+
+
+def rest_state(model: BodyModel, beta: np.ndarray | None = None) -> T.BodyState:
+    """Zero pose and translation, shape beta (B,) (None = the mean shape), T_Est = M(beta, 0)."""
+    b = np.zeros(model.n_betas) if beta is None else np.asarray(beta, dtype=np.float64).reshape(model.n_betas)
+    return T.BodyState(np.zeros((model.n_joints, 3)), np.zeros(3), b, np.zeros((model.n_vertices, 3)))
+
+
+def _rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _axis_angle(R: np.ndarray) -> np.ndarray:
+    """Axis-angle (3,) of a rotation matrix (3, 3)."""
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def from_joints(obj: Objective, state: T.BodyState, joints: np.ndarray) -> T.BodyState:
+    """Globals of `state` fitted to given 3-D joints (J, 3) (NaN = unknown): root from a Procrustes fit,
+    then solver.iterations_joints Gauss-Newton steps on the joints and the priors."""
+    model = obj.model
+    joints = np.asarray(joints, dtype=np.float64).reshape(model.n_joints, 3)
+    valid = np.all(np.isfinite(joints), axis=1)
+    if valid.sum() < 3:
+        raise UnderclothError("init joints: fewer than 3 known joints; give more landmarks or no joints")
+    rest_j = model.rest_joints(state.beta)
+    a, b = rest_j[valid], joints[valid]
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((b - cb).T @ (a - ca))
+    R = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    state = state.copy()
+    state.pose[0] = _axis_angle(R)
+    state.trans = cb - R @ ca + R @ rest_j[0] - rest_j[0]
+    free = obj.free.copy()
+    px = obj.proxy
+    for _ in range(obj.s["iterations_joints"]):
+        body = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids]).linearise(px.model)
+        jt = T.joint_residuals(body, px.model.J_regressor, joints, valid, obj.unit)
+        priors = T.prior_terms(state, obj.pose_sigma, obj.w["prior"], obj.pose_free, obj.hold_beta)
+        dx, _, _ = solve_step([jt, *priors], len(free), px.model.n_vertices, free, False, damping=obj.s["damping"])
+        state = state.with_step(dx, None)
+    return state
+
+
+def _robust_body_points(points: np.ndarray) -> np.ndarray:
+    """Scan points near the person: within 1.5 m horizontally and 1.5 m vertically of the median (far outliers out)."""
+    med = np.median(points, axis=0)
+    d = points - med
+    keep = (np.hypot(d[:, 0], d[:, 2]) < 1.5) & (np.abs(d[:, 1]) < 1.5)
+    return points[keep] if keep.sum() > 10 else points
+
+
+def upright_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -> list[T.BodyState]:
+    """Upright states facing both ways along the thinnest horizontal axis of the scan points (P, 3), feet on
+    the scan's floor, shape beta (B,)."""
+    pts = _robust_body_points(points)
+    xz = pts[:, [0, 2]] - np.median(pts[:, [0, 2]], axis=0)
+    evals, evecs = np.linalg.eigh(xz.T @ xz)
+    side = evecs[:, 1]  # widest horizontal direction: the body's left-right axis
+    yaw = -np.arctan2(side[1], side[0])  # rotation about +Y taking model +X to `side`
+    rest = model.rest_shape(beta)
+    lo = np.percentile(pts[:, 1], 3.0)
+    out = []
+    for flip in (0.0, np.pi):
+        R = _rotation_y(yaw + flip)
+        v = rest @ R.T
+        trans = np.array([np.median(pts[:, 0]) - np.median(v[:, 0]), lo - v[:, 1].min(),
+                          np.median(pts[:, 2]) - np.median(v[:, 2])])
+        pose = np.zeros((model.n_joints, 3))
+        pose[0] = _axis_angle(R)
+        # pose_body rotates about the root joint, not the origin: shift so the root stays put
+        j0 = model.rest_joints(beta)[0]
+        trans = trans + R @ j0 - j0
+        out.append(T.BodyState(pose, trans, beta.copy(), np.zeros((model.n_vertices, 3))))
+    return out
+
+
+def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[T.BodyState, int]:
+    """The better of the upright candidates after solver.iterations_flip globals iterations each (trunk and
+    legs only, the first Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse`
+    objective: (state, evaluations)."""
+    model, s = coarse.model, coarse.s
+    trunk_free = coarse.free.copy()
+    trunk_free[:3 * model.n_joints] &= np.repeat(joint_depth(model.parents) <= s["pose_depth_stages"][0], 3)
+    flip_eval = partial(evaluate_proxy, coarse, n_skin=int(s["flip_skin_points"]))
+    best, n = None, 0
+    for cand in upright_candidates(model, points, beta):
+        c_state, c_energy, _, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
+                                             [float(s["sigma_m"][0])], False, trunk_free,
+                                             coarse.proxy.model.n_vertices)
+        n += n_it
+        if best is None or c_energy < best[1]:
+            best = (c_state, c_energy)
+    return best[0], n
+
+
+def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,
+                       joints: np.ndarray | None) -> tuple[T.BodyState, Objective, bool, int]:
+    """Stage 1's first state of a frame: from given joints when there are any, else from the previous frame's
+    fit, else automatic (aligned with every point skin first when some are cloth). Returns (state, the
+    objective of the first globals sub-stages, warm: whether the state is a previous fit's, evaluations)."""
+    model = obj.model
+    if joints is not None:
+        return from_joints(obj, rest_state(model), joints), obj, False, 0
+    if previous is not None:
+        return warm_state(model, previous.pose, previous.trans, previous.beta, previous.T_Est), obj, True, 0
+    coarse = all_skin_objective(obj, scan) if obj.any_cloth else obj
+    state, n = automatic(coarse, scan.points, np.zeros(model.n_betas))
+    return state, coarse, False, n

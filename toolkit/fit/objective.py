@@ -1,0 +1,299 @@
+"""The objective of one frame's fit, each energy term assembled next to its weighting (paper Sec. 4.1).
+
+    E(theta, beta, T_Est) = l_skin E_skin + l_outside E_outside + l_fit E_fit + l_cpl E_cpl + l_prior E_prior
+
+- E_skin (eq. 2): skin-labelled scan points to the body surface, Geman-McClure robust, normal-gated;
+  in the globals stage also body vertices to the skin points (the reverse term, a convergence aid).
+- E_outside (eq. 3): body vertices outside the cloth-labelled scan pushed back inside.
+- E_fit (eq. 4): body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
+  geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
+- E_cpl (eq. 5): T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
+  stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`).
+- E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I).
+- With given landmarks (init_joints.npz) and weights.joints > 0, the joints term.
+
+The residuals and Jacobians are in toolkit.fit.terms; weights are a data spec's `weights`, settings its
+`solver:` mapping. An `Objective` is what stays fixed during one fit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from toolkit.body.model import BodyModel
+from toolkit.body.parts import semantic_groups
+from toolkit.errors import UnderclothError
+from toolkit.fit import terms as T
+from toolkit.geometry import GeodesicField, PointIndex, mesh_edges, vertex_normals
+from toolkit.scan import Scan
+
+TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior", "joints")
+
+
+@dataclass
+class Proxy:
+    """A vertex subset of the model for the globals stage: model (BodyModel on the subset, same joints),
+    ids (M,) model vertex ids, normals (M, 3) rest vertex normals."""
+
+    model: BodyModel
+    ids: np.ndarray
+    normals: np.ndarray
+
+
+def proxy(model: BodyModel, n_target: int) -> Proxy:
+    """The joint regressor's support plus evenly spread vertices, about n_target in all (cached per model);
+    its J_regressor is the model's restricted to the subset, so J(beta) is exact."""
+    key = ("fit_proxy", n_target)
+    if key not in model._cache:
+        Jr = model.J_regressor.toarray() if sp.issparse(model.J_regressor) else model.J_regressor
+        keep = np.abs(Jr).sum(0) > 0
+        step = max(1, int(np.ceil(model.n_vertices / max(n_target - keep.sum(), 1))))
+        keep[::step] = True
+        ids = np.flatnonzero(keep)
+        sub = BodyModel(v_template=model.v_template[ids], f=np.array([[0, 1, 2]]), shapedirs=model.shapedirs[ids],
+                        J_regressor=Jr[:, ids], weights=model.weights[ids], parents=model.parents,
+                        posedirs=None if model.posedirs is None else model.posedirs[ids], gender=model.gender,
+                        joint_names=model.joint_names, source=model.source, path=model.path)
+        model._cache[key] = Proxy(sub, ids, vertex_normals(model.v_template, model.f)[ids])
+    return model._cache[key]
+
+
+@dataclass
+class Objective:
+    """Everything fixed during one frame's fit: the model, settings s and weights w, the length unit, the
+    E_skin point subset, the scan with its skin flags and KD-tree, the geodesic field of E_fit's weights,
+    E_cpl's operator K, the pose prior sigmas, the optimised variables (pose_free (J,), free (P,) over
+    [pose | trans | beta], hold_pose, hold_beta), the globals-stage proxy, and given joints (J, 3) or None."""
+
+    model: BodyModel
+    s: dict
+    w: dict
+    unit: float
+    skin_points: np.ndarray
+    skin_normals: np.ndarray
+    scan_points: np.ndarray
+    scan_normals: np.ndarray
+    scan_is_skin: np.ndarray
+    any_skin: bool
+    any_cloth: bool
+    index: PointIndex
+    geodesic: GeodesicField | None
+    K: sp.csr_matrix
+    pose_sigma: np.ndarray
+    pose_free: np.ndarray
+    free: np.ndarray
+    hold_pose: bool
+    hold_beta: bool
+    proxy: Proxy
+    joints: np.ndarray | None = None
+
+
+def skin_mask(scan: Scan, labels: np.ndarray | None) -> np.ndarray:
+    """(P,) bool: the scan points labelled skin (labels (P,) int, 0 skin, else a garment; None = all skin)."""
+    if scan.n_points == 0:
+        raise UnderclothError(f"{scan.path or 'scan'}: no points to fit; check the scan file")
+    if labels is None:
+        return np.ones(scan.n_points, dtype=bool)
+    labels = np.asarray(labels).reshape(-1)
+    if labels.shape[0] != scan.n_points:
+        raise UnderclothError(f"{scan.path or 'scan'}: {labels.shape[0]} labels for {scan.n_points} points; "
+                              "give one label per scan point")
+    return labels == 0
+
+
+def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, settings: dict, hold_pose: bool,
+              hold_beta: bool, seed: int = 0, index: PointIndex | None = None,
+              joints: np.ndarray | None = None) -> Objective:
+    """The objective of a fit: scan points with skin flags is_skin (P,) bool (E_skin uses a random subset of
+    at most max_skin_points skin points), pose and translation held (hold_pose) or beta held (hold_beta),
+    the scan's PointIndex (built when None), given joints (J, 3) (NaN = unknown) for a landmark term in
+    every globals evaluation when weights["joints"] > 0."""
+    s, w = settings, dict(weights)
+    unit = float(s["length_unit_m"])
+    skin_idx = np.flatnonzero(is_skin)
+    np.random.default_rng(seed).shuffle(skin_idx)
+    skin_idx = skin_idx[: int(s["max_skin_points"])]
+    pose_free = np.full(model.n_joints, not hold_pose)
+    pose_free[0] = False
+    any_skin, any_cloth = bool(is_skin.any()), bool((~is_skin).any())
+    if joints is not None:
+        joints = np.asarray(joints, dtype=np.float64).reshape(model.n_joints, 3)
+    return Objective(model=model, s=s, w=w, unit=unit, skin_points=scan.points[skin_idx],
+                     skin_normals=scan.normals[skin_idx], scan_points=scan.points, scan_normals=scan.normals,
+                     scan_is_skin=is_skin, any_skin=any_skin, any_cloth=any_cloth,
+                     index=PointIndex(scan.points) if index is None else index,
+                     geodesic=geodesic(model) if any_skin and any_cloth else None,
+                     K=coupling(model, s, w["cpl"], unit), pose_sigma=pose_sigma(model, s), pose_free=pose_free,
+                     free=free_mask(model, hold_pose, hold_beta), hold_pose=hold_pose, hold_beta=hold_beta,
+                     proxy=proxy(model, int(s["proxy_vertices"])),
+                     joints=joints if joints is not None and w["joints"] > 0 else None)
+
+
+def all_skin_objective(obj: Objective, scan: Scan, seed: int = 0) -> Objective:
+    """The same fit with every scan point skin (l_skin, or l_outside when l_skin = 0): the automatic
+    alignment of a cold start, before the labelled objective takes over."""
+    w = dict(obj.w, skin=obj.w["skin"] if obj.w["skin"] > 0 else obj.w["outside"])
+    return objective(scan, obj.model, np.ones(scan.n_points, dtype=bool), w, obj.s, obj.hold_pose, obj.hold_beta,
+                     seed, obj.index, obj.joints)
+
+
+def geodesic(model: BodyModel) -> GeodesicField:
+    """Heat-method geodesic field on the model's template mesh, built once per model (E_fit's weights)."""
+    if "fit_geodesic" not in model._cache:
+        model._cache["fit_geodesic"] = GeodesicField(model.v_template, model.f)
+    return model._cache["fit_geodesic"]
+
+
+def cloth_weights(obj: Objective, skin_full: np.ndarray) -> np.ndarray:
+    """(N,) E_fit weights exp(-d_geo / tau) from the body vertices skin_full (N,) bool whose nearest scan point
+    is skin (uniform without skin)."""
+    if not obj.any_skin:
+        return np.ones(obj.model.n_vertices)
+    d_geo = obj.geodesic.distance(skin_full)
+    return np.where(np.isfinite(d_geo), np.exp(-d_geo / obj.s["tau_m"]), 0.0)
+
+
+def part_factors(model: BodyModel, factors: dict) -> np.ndarray:
+    """(N,) E_cpl multiplier per vertex: factors[group] on the model's semantic groups (max), else 1."""
+    groups = semantic_groups(model)
+    out = np.ones(model.n_vertices)
+    for name, f in factors.items():
+        if name not in groups:
+            raise UnderclothError(f"data spec solver.cpl_part_factor: unknown body part '{name}'; "
+                                  f"use one of {sorted(groups)}")
+        out[groups[name]] = np.maximum(out[groups[name]], float(f))
+    return out
+
+
+def coupling(model: BodyModel, s: dict, weight: float, unit: float) -> sp.csr_matrix:
+    """E_cpl's scalar operator K (edges + a weak vertex term cpl_vertex, the part factors, l_cpl over the
+    counts and the unit folded in), cached per model."""
+    key = ("fit_cpl", weight, unit, s["cpl_vertex"], tuple(sorted(s["cpl_part_factor"].items())))
+    if key not in model._cache:
+        edges = mesh_edges(model.f)
+        pf = part_factors(model, s["cpl_part_factor"])
+        ew = weight * np.maximum(pf[edges[:, 0]], pf[edges[:, 1]]) / len(edges) / unit**2
+        vw = weight * s["cpl_vertex"] * pf / model.n_vertices / unit**2
+        model._cache[key] = T.coupling_operator(model.n_vertices, edges, ew, vw)
+    return model._cache[key]
+
+
+def pose_sigma(model: BodyModel, s: dict) -> np.ndarray:
+    """(J, 3) E_prior's pose standard deviations (radians) from solver.pose_prior_sigma (default + per joint),
+    then solver.pose_prior_axis_sigma (per joint and axis)."""
+    spec = s["pose_prior_sigma"]
+    sig = np.full((model.n_joints, 3), float(spec["default"]))
+    for key, values in (("pose_prior_sigma", {k: v for k, v in spec.items() if k != "default"}),
+                        ("pose_prior_axis_sigma", s["pose_prior_axis_sigma"])):
+        for name, v in values.items():
+            if name not in model.joint_names:
+                raise UnderclothError(f"data spec solver.{key}: unknown joint '{name}'")
+            if np.size(v) not in (1, 3):
+                raise UnderclothError(f"data spec solver.{key}.{name}: give 3 values (x, y, z), not {v}")
+            sig[model.joint_names.index(name)] = np.asarray(v, dtype=np.float64)
+    return sig
+
+
+def joint_depth(parents: np.ndarray) -> np.ndarray:
+    """(J,) depth of every joint in the kinematic tree (root 0)."""
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return depth
+
+
+def free_mask(model: BodyModel, hold_pose: bool, hold_beta: bool) -> np.ndarray:
+    """(P,) bool of the optimised globals [pose | trans | beta]."""
+    npose = 3 * model.n_joints
+    free = np.ones(npose + 3 + model.n_betas, dtype=bool)
+    if hold_pose:
+        free[:npose + 3] = False
+    if hold_beta:
+        free[npose + 3:] = False
+    return free
+
+
+def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np.ndarray | None,
+               body_normals: np.ndarray | None = None) -> list[T.TermLin]:
+    """The body-vertex terms (E_skin's reverse part, E_outside, E_fit with its geodesic weights) for the posed
+    vertices of `body`, which are the model's vertices vertex_ids (M,) (None = all), with posed unit
+    normals body_normals (M, 3)."""
+    w, s, unit = obj.w, obj.s, obj.unit
+    reverse = reverse and obj.any_skin and w["skin"] > 0 and s["skin_reverse"] > 0
+    cloth_on = obj.any_cloth and (w["outside"] > 0 or w["fit"] > 0)
+    if not (reverse or cloth_on):
+        return []
+    dist, idx = obj.index.nearest(body.vertices)
+    near = dist < s["max_vertex_dist_m"]
+    targets, normals = obj.scan_points[idx], obj.scan_normals[idx]
+    skin_v = near & obj.scan_is_skin[idx]
+    out = []
+    if reverse:
+        out.append(T.skin_reverse_term(body, np.flatnonzero(skin_v), targets, normals,
+                                       w["skin"] * s["skin_reverse"], sigma, unit, body_normals, s["normal_min_dot"]))
+    if cloth_on:
+        if vertex_ids is None:
+            fit_w = cloth_weights(obj, skin_v)
+        else:
+            full = np.zeros(obj.model.n_vertices, dtype=bool)
+            full[vertex_ids[skin_v]] = True
+            fit_w = cloth_weights(obj, full)[vertex_ids]
+        out.extend(T.cloth_terms(body, targets, normals, near & ~obj.scan_is_skin[idx], fit_w,
+                                 w["outside"], w["fit"], unit, s["fit_sigma_m"]))
+    return out
+
+
+def joint_terms(obj: Objective, body, J_regressor) -> list[T.TermLin]:
+    """The landmark term of the given joints, l = weights.joints (none without joints or with weight 0)."""
+    if obj.joints is None:
+        return []
+    valid = np.all(np.isfinite(obj.joints), axis=1)
+    return [T.joint_residuals(body, J_regressor, np.nan_to_num(obj.joints), valid, obj.unit, obj.w["joints"])]
+
+
+def evaluate(obj: Objective, state: T.BodyState, sigma: float, with_globals: bool = True):
+    """Every term of the full model linearised at `state` (globals and T_Est, or T_Est only), at
+    Geman-McClure scale sigma: (terms, true energy)."""
+    model, w = obj.model, obj.w
+    body = state.linearise(model, with_globals)
+    out = []
+    if obj.any_skin and w["skin"] > 0:
+        out.append(T.skin_term(body, model.f, obj.skin_points, w["skin"], sigma, obj.unit, obj.skin_normals,
+                               obj.s["normal_min_dot"]))
+    out.extend(data_terms(obj, body, sigma, False, None))
+    out.append(T.coupling_term(state.D, obj.K))
+    out.extend(T.prior_terms(state, obj.pose_sigma, w["prior"], obj.pose_free, obj.hold_beta))
+    if with_globals:
+        out.extend(joint_terms(obj, body, model.J_regressor))
+    return out, sum(t.energy for t in out)
+
+
+def evaluate_proxy(obj: Objective, state: T.BodyState, sigma: float, n_skin: int):
+    """The globals-stage terms on the proxy vertex subset (T_Est fixed, so E_cpl is left out), with the
+    first n_skin skin points and the body-to-skin reverse term: (terms, energy)."""
+    px, w = obj.proxy, obj.w
+    sub_state = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids])
+    body = sub_state.linearise(px.model, with_template=False)
+    out = []
+    n = None
+    if obj.any_skin and w["skin"] > 0:
+        n = np.einsum("nab,nb->na", body.d_template, px.normals)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        out.append(T.skin_vertex_term(body, n, obj.skin_points[:n_skin], w["skin"], sigma, obj.unit,
+                                      obj.skin_normals[:n_skin], obj.s["normal_min_dot"]))
+    out.extend(data_terms(obj, body, sigma, True, px.ids, n))
+    out.extend(T.prior_terms(state, obj.pose_sigma, w["prior"], obj.pose_free, obj.hold_beta))
+    out.extend(joint_terms(obj, body, px.model.J_regressor))
+    return out, sum(t.energy for t in out)
+
+
+def energies(terms: list[T.TermLin]) -> dict:
+    """{term name: weighted energy, total} of evaluated terms (every name of TERM_NAMES present)."""
+    e = {name: 0.0 for name in TERM_NAMES}
+    for t in terms:
+        e[t.name] += t.energy
+    e["total"] = sum(e[n] for n in TERM_NAMES)
+    return e

@@ -1,0 +1,70 @@
+"""The paper's fitting stages on one frame, each a named entry point (Zhang et al., CVPR 2017, Sec. 4).
+
+All minimise E = l_skin E_skin + l_outside E_outside + l_fit E_fit + l_cpl E_cpl + l_prior E_prior
+(toolkit.fit.objective) with the weights they are given (a data spec's `weights`, adjusted per stage by
+the caller) and the spec's `solver:` settings; they differ in what is held and where they start:
+
+- `register_frame` (Sec. 4.1, stage 1): T_cloth^k and theta_k on scan k, pose free, from the previous frame
+  or given joints or an automatic alignment;
+- `fit_fusion_mesh` (Sec. 4.3, eq. 9): T_Fu and beta on the canonical fusion scan, pose held at zero;
+- `refine_frame` (Sec. 4.4): the detailed T_Est^k from T_Fu, beta held, the registration's pose held.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.body.model import BodyModel
+from toolkit.fit.frame import Clock, FrameFit, solve, solver_threads
+from toolkit.fit.init import registration_start, rest_state, warm_state
+from toolkit.fit.objective import objective, skin_mask
+from toolkit.scan import Scan
+
+
+def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, labels: np.ndarray | None = None,
+                   previous: FrameFit | None = None, joints: np.ndarray | None = None, seed: int = 0) -> FrameFit:
+    """Stage 1: the clothed template T_cloth^k and pose theta_k fitted to one scan (metres): the full
+    objective with pose, translation, beta and T_Est free. labels (P,) per scan point (0 skin, else cloth;
+    None = all skin, as textured scans are registered); previous: the previous frame's fit (warm start);
+    joints (J, 3) given landmarks (NaN = unknown) to start from instead, also held by a landmark term of
+    weight weights["joints"]. The same fit with other weights and labels gives the baselines."""
+    with solver_threads(settings):
+        clock = Clock()
+        obj = objective(scan, model, skin_mask(scan, labels), weights, settings, hold_pose=False, hold_beta=False,
+                        seed=seed, joints=joints)
+        clock.lap("setup")
+        state, coarse, warm, n = registration_start(obj, scan, previous, joints)
+        clock.lap("init")
+        return solve(obj, coarse, state, warm, clock, n)
+
+
+def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
+                    beta: np.ndarray, seed: int = 0) -> FrameFit:
+    """Stage 4 (eq. 9): the fusion mesh T_Fu and shape beta fitted to the canonical fusion scan (all sampled
+    frames unposed into the zero pose, labels (P,) per point), pose and translation held at zero, from
+    beta (B,) (the registrations' mean shape) and T_Est = M(beta, 0)."""
+    with solver_threads(settings):
+        clock = Clock()
+        obj = objective(fusion_scan, model, skin_mask(fusion_scan, labels), weights, settings, hold_pose=True,
+                        hold_beta=False, seed=seed)
+        clock.lap("setup")
+        state = rest_state(model, beta)
+        clock.lap("init")
+        return solve(obj, obj, state, False, clock)
+
+
+def refine_frame(scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
+                 registration: FrameFit, template: np.ndarray, beta: np.ndarray, free_pose: bool = False,
+                 joints: np.ndarray | None = None, seed: int = 0) -> FrameFit:
+    """Stage 5: the detailed body T_Est^k of one frame, from the template T_Fu (N, 3) with shape beta (B,)
+    held, posed with the registration's theta_k (held, unless free_pose: untextured scans, whose
+    registration had no skin to align to, then held by the given joints (J, 3) if any). The caller
+    multiplies l_skin by the spec's refine.skin_factor, so the detail follows the skin closely."""
+    with solver_threads(settings):
+        clock = Clock()
+        obj = objective(scan, model, skin_mask(scan, labels), weights, settings, hold_pose=not free_pose,
+                        hold_beta=True, seed=seed, joints=joints)
+        clock.lap("setup")
+        state = warm_state(model, registration.pose, registration.trans, beta, template)
+        clock.lap("init")
+        return solve(obj, obj, state, True, clock)

@@ -1,0 +1,212 @@
+"""The tasks of a sequence's stages, as the pipeline (toolkit.pipeline) schedules them on workers.
+
+Each task reopens its sequence from a `SequenceRef` (spec and units decided once), reads and writes the
+results layout (toolkit.results) atomically, skips what is done unless `force`, and calls the paper's
+stage on each frame (toolkit.fit.stages; the segmentation in toolkit.segment; the fusion scan in
+toolkit.fusion):
+
+- `register_chunk`: stage 1 on consecutive frames, each warm-started from the previous one;
+- `segment_frames`: stage 2, labels of every scan point;
+- `build_fusion`: stages 3 and 4, the fusion scan and the fusion mesh T_Fu;
+- `refine_frames`: stage 5, the detailed body of every frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from functools import lru_cache
+
+import numpy as np
+
+from toolkit.body.lbs import pose_body
+from toolkit.body.model import load_model
+from toolkit.datasets import SequenceRef
+from toolkit.errors import UnderclothError
+from toolkit.fit.frame import FrameFit
+from toolkit.fit.stages import fit_fusion_mesh, refine_frame, register_frame
+from toolkit.fusion import FusionScan, merge, thin, unpose_frame
+from toolkit.geometry import mesh_edges
+from toolkit.io_atomic import write_npy
+from toolkit.results import DETAILED, REGISTRATION, ResultsLayout
+from toolkit.scan import Scan, write_ply
+from toolkit.segment.prior import semantic_prior
+from toolkit.segment.sequence import segment_and_write, sequence_appearance, sequence_geometry
+
+log = logging.getLogger(__name__)
+
+CLOTH = 1
+
+
+@lru_cache(maxsize=4)
+def cached_model(name: str):
+    """The body model `name` (a shipped name or a file), loaded once per process."""
+    return load_model(name)
+
+
+def fit_summary(fit: FrameFit, frame: int, seconds: float) -> dict:
+    """What run.json keeps of a frame's fit."""
+    return {"frame": frame, "seconds": seconds, "energies": fit.energies, "iterations": fit.iterations}
+
+
+def stage_weights(spec: dict, all_cloth: bool) -> dict:
+    """The objective weights of the fusion and refinement stages: the spec's, with its
+    `all_cloth_weights` on top in the all-cloth ablation (a copy)."""
+    weights = dict(spec["weights"])
+    if all_cloth:
+        weights.update(spec["all_cloth_weights"])
+    return weights
+
+
+def frame_labels(layout: ResultsLayout, frame: int, scan: Scan, all_cloth: bool = False) -> np.ndarray:
+    """Labels (P,) of a (cleaned) scan's points from the frame's labels file (file vertex order); every point
+    cloth in the all-cloth ablation."""
+    if all_cloth:
+        return np.full(scan.n_points, CLOTH)
+    labels = np.load(layout.labels(frame))
+    return labels[scan.source_index].astype(np.int64)
+
+
+def _given_joints(joints: np.ndarray | None, row: int) -> np.ndarray | None:
+    """A frame's given joints (J, 3) when at least 3 are known, else None."""
+    if joints is None:
+        return None
+    given = joints[row]
+    return given if np.isfinite(given).all(axis=1).sum() >= 3 else None
+
+
+def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, force: bool,
+                   strict: bool) -> list[dict]:
+    """Stage 1 task: fit consecutive frames (T_cloth^k, theta_k), warm-started from the previous frame.
+
+    Textured scans are registered with every point skin. Untextured ones (spec `colour: false`, INRIA)
+    have every point cloth, so the body is kept inside wide clothing instead of being dragged into it;
+    with `initialisation: landmarks` every frame starts from its own given joints (init_joints.npz),
+    which a landmark term of weight `weights.joints` then holds; T_cloth^k only has to carry the right
+    pose for unposing the fusion scan, not to hug the cloth."""
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
+    joints = seq.init_joints()
+    every_frame = joints is not None and spec["initialisation"]["landmarks"]
+    results, prev = [], None
+    for frame in frames:
+        npz = layout.registration(frame)
+        if layout.is_done(REGISTRATION, frame) and not force:
+            prev = FrameFit.load(npz)
+            results.append({"frame": frame, "reused": True})
+            continue
+        try:
+            scan = seq.load_scan(frame, clean=True)
+        except UnderclothError as exc:
+            if strict:
+                raise
+            log.warning("skipping frame %06d: %s", frame, exc)
+            results.append({"frame": frame, "skipped": str(exc)})
+            continue
+        t0 = time.perf_counter()
+        given = _given_joints(joints, seq.frame_index(frame)) if prev is None or every_frame else None
+        labels = None if spec["colour"] else np.full(scan.n_points, CLOTH)
+        fit = register_frame(scan, model, spec["weights"], spec["solver"], labels, previous=prev, joints=given)
+        fit.save(npz, units=seq.units)
+        results.append(dict(fit_summary(fit, frame, time.perf_counter() - t0),
+                            cleaning={k: v for k, v in scan.cleaning.items() if v}))
+        prev = fit
+    return results
+
+
+def segment_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
+                   force: bool, first: int, done: list[int]) -> list[dict]:
+    """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template
+    (from colour, or from geometry and time over the registered frames `done` for untextured scans);
+    the sequence's first frame also gets the labelled preview PNG."""
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec["segmentation"]
+    appearance = None if all_cloth else sequence_appearance(seq, layout, layout, model, spec, first)
+    geometry = None if all_cloth or appearance is not None else sequence_geometry(seq, layout, layout, model, spec,
+                                                                                   done)
+    prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
+    results = []
+    for frame in frames:
+        if (layout.labels(frame).is_file() and not force) or not layout.is_done(REGISTRATION, frame):
+            continue
+        summary = segment_and_write(seq, frame, layout, layout, model, spec, appearance, prior, edges, all_cloth,
+                                    with_preview=frame == first, geometry=geometry)
+        results.append({"frame": frame, **summary})
+    return results
+
+
+def _fusion_scan(seq, frames: list[int], layout: ResultsLayout, model, all_cloth: bool,
+                 max_points: int) -> tuple[FusionScan, list]:
+    """Stage 3: the sampled frames' scan points unposed into the zero pose by their registrations, at most
+    max_points in all: (fusion scan, the registrations' betas)."""
+    parts, betas, per_frame = [], [], math.ceil(max_points / len(frames))
+    for frame in frames:
+        reg = FrameFit.load(layout.registration(frame))
+        betas.append(reg.beta)
+        scan = seq.load_scan(frame, clean=True)
+        posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
+        labels = frame_labels(layout, frame, scan, all_cloth)
+        part = thin(FusionScan(scan.points, scan.normals, labels, scan.colors, np.full(scan.n_points, frame)),
+                    per_frame, seed=frame)
+        part.points, part.normals = unpose_frame(part.points, part.normals, posed.vertices, posed.vertex_transforms)
+        parts.append(part)
+    return merge(parts, max_points), betas
+
+
+def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
+                 max_points: int, force: bool) -> dict:
+    """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it."""
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
+    if layout.fusion_mesh.is_file() and not force:
+        return {"reused": True}
+    t0 = time.perf_counter()
+    fused, betas = _fusion_scan(seq, frames, layout, model, all_cloth, max_points)
+    colors = None if fused.colors is None else np.clip(fused.colors * 255, 0, 255).astype(np.uint8)
+    write_ply(layout.fusion_scan, fused.points * (1.0 / seq.dataset.scale), colors=colors, normals=fused.normals)
+    write_npy(layout.fusion_scan_labels, fused.labels.astype(np.int8))
+    t_scan = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
+                 path=str(layout.fusion_scan))
+    fu = fit_fusion_mesh(canon, model, fused.labels, stage_weights(spec, all_cloth), spec["solver"],
+                         beta=np.mean(betas, axis=0))
+    fu.save(layout.fusion_mesh, units=seq.units)
+    return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
+            "fusion_mesh_seconds": time.perf_counter() - t0, "energies": fu.energies}
+
+
+def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
+                  use_fusion: bool, force: bool) -> list[dict]:
+    """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
+    shape without fusion) and theta_k, with the labels and l_skin x refine factor; with the spec's
+    `refine.free_pose` the pose moves too, held by the given landmarks (init_joints.npz) if any.
+    Also writes T_Fu posed in each frame."""
+    seq = ref.open()
+    model, spec = cached_model(model_name), ref.spec
+    weights = stage_weights(spec, all_cloth)
+    weights["skin"] *= spec["refine"]["skin_factor"]
+    fu = FrameFit.load(layout.fusion_mesh) if use_fusion else None
+    free_pose = bool(spec["refine"]["free_pose"])
+    joints = seq.init_joints() if free_pose else None
+    results = []
+    for frame in frames:
+        npz, reg_path = layout.detailed(frame), layout.registration(frame)
+        if (layout.is_done(DETAILED, frame) and not force) or not reg_path.is_file():
+            continue
+        reg = FrameFit.load(reg_path)
+        beta = fu.beta if fu is not None else reg.beta
+        template = fu.T_Est if fu is not None else model.rest_shape(reg.beta)
+        if fu is not None:
+            posed = pose_body(model, reg.pose, reg.trans, beta, template).vertices
+            write_ply(layout.posed_fusion(frame), posed * (1.0 / seq.dataset.scale), model.f)
+        scan = seq.load_scan(frame, clean=True)
+        labels = frame_labels(layout, frame, scan, all_cloth)
+        t0 = time.perf_counter()
+        given = None if joints is None else joints[seq.frame_index(frame)]
+        fit = refine_frame(scan, model, labels, weights, spec["solver"], reg, template, beta, free_pose=free_pose,
+                           joints=given)
+        fit.save(npz, units=seq.units)
+        results.append(fit_summary(fit, frame, time.perf_counter() - t0))
+    return results
