@@ -14,10 +14,12 @@ def _unit(n: np.ndarray) -> np.ndarray:
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
-def _tangential(points: np.ndarray, normals: np.ndarray, nb: np.ndarray) -> np.ndarray:
-    """(P, k) weights in [0, 1] of neighbours nb (P, k): 1 in the point's tangent plane, 0 beyond 30 degrees
-    off it (neighbours across a thin gap, e.g. arm and torso, lie along the normal)."""
-    d = points[nb] - points[:, None, :]
+def _tangential(points: np.ndarray, normals: np.ndarray, nb: np.ndarray, others: np.ndarray | None = None
+                ) -> np.ndarray:
+    """(P, k) weights in [0, 1] of neighbours nb (P, k) (rows of `others` (Q, 3), default points): 1 in
+    the point's tangent plane, 0 beyond 30 degrees off it (neighbours across a thin gap, e.g. arm and
+    torso, lie along the normal)."""
+    d = (points if others is None else others)[nb] - points[:, None, :]
     norm = np.linalg.norm(d, axis=2)
     along = np.abs(np.einsum("pkc,pc->pk", d, normals)) / np.maximum(norm, 1e-300)
     return np.clip(1.0 - 4.0 * along ** 2, 0.0, 1.0) * (norm > 0)
@@ -53,7 +55,9 @@ def orient_point_normals(points: np.ndarray, normals: np.ndarray, n_coarse: int 
     the centroid of its wide neighbourhood (outward on limbs and torso), spread
     by diffusion over the neighbour graph with weights dot(n_i, n_j), so weakly
     curved and concave places follow their neighbours; each point then takes
-    the side of its nearest subsample point.
+    the side its 6 nearest subsample points vote for, each weighted by how
+    closely it lies in the point's tangent plane (not across a gap; the
+    nearest decides when none does).
     """
     P = len(points)
     rng = np.random.default_rng(seed)
@@ -73,8 +77,10 @@ def orient_point_normals(points: np.ndarray, normals: np.ndarray, n_coarse: int 
     for _ in range(iterations):
         f = 0.5 * f + 0.5 * (W @ f)
     cn = cn * np.where(f < 0, -1.0, 1.0)[:, None]
-    _, near = index.nearest(points, k=1)
-    side = np.where(np.einsum("ij,ij->i", normals, cn[near]) < 0, -1.0, 1.0)
+    _, near = index.nearest(points, k=min(6, len(sub)))
+    agree = np.einsum("pc,pkc->pk", normals, cn[near])
+    vote = np.einsum("pk,pk->p", _tangential(points, normals, near, cp), agree) + 1e-6 * agree[:, 0]
+    side = np.where(vote < 0, -1.0, 1.0)
     out = normals * side[:, None]
     if np.einsum("ij,ij->", out, points - points.mean(axis=0)) < 0:
         out = -out
