@@ -136,3 +136,18 @@ def test_misspelt_spec_key_names_the_file(dataset, tmp_path):
     spec.write_text("extends: buff\nsolver: {iterations_fre: 0}\n")
     with pytest.raises(UnderclothError, match="typo.yaml.*iterations_fre.*did you mean"):
         fit_path(dataset, tmp_path / "out", FitOptions(model="test", frames="0:8:4", spec=str(spec)))
+
+
+def test_far_vertex_is_dropped_and_recorded(dataset, tmp_path):
+    from toolkit.scan import read_ply
+
+    root = tmp_path / "data"
+    shutil.copytree(dataset, root)
+    scan = root / "sequences" / "00001" / SEQ / f"{SEQ}.000001.ply"
+    ply = read_ply(scan)
+    pts = np.column_stack([ply.vertex[c] for c in "xyz"]).astype(np.float64)
+    pts[7] = 1e20
+    write_ply(scan, pts, ply.faces, colors=np.column_stack([ply.vertex[c] for c in ("red", "green", "blue")]))
+    run = fit_path(root, tmp_path / "out", FitOptions(model="test", frames="0:1"))[0]
+    assert run["registered"] == [1] and run["cleaning"]["000001"]["far_outliers"] == 1
+    assert any("000001" in w and "1 far outliers" in w for w in run["warnings"])

@@ -63,6 +63,7 @@ class StageLog:
     warnings: list = field(default_factory=list)
     energies: dict = field(default_factory=dict)
     fit_seconds: list = field(default_factory=list)
+    cleaning: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -135,6 +136,12 @@ def _collect(stage: StageLog, results: list[dict]) -> None:
         elif "skipped" in r:
             stage.warnings.append(f"frame {r['frame']:06d}: {r['skipped']}")
         elif "energies" in r:
+            if r.get("cleaning"):
+                stage.cleaning[f"{r['frame']:06d}"] = r["cleaning"]
+                bad = {k: r["cleaning"].get(k, 0) for k in ("nonfinite_points", "far_outliers")}
+                if any(bad.values()):
+                    stage.warnings.append(f"frame {r['frame']:06d}: dropped {bad['nonfinite_points']} non-finite "
+                                          f"points and {bad['far_outliers']} far outliers")
             stage.fitted += 1
             stage.fit_seconds.append(r["seconds"])
             for k, v in r["energies"].items():
@@ -212,7 +219,7 @@ def _run_record(job: SequenceJob, seq, stages: dict[str, StageLog], fusion_frame
         "model": job.model_name,
         "settings": {**asdict(options), "weights": spec["weights"],
                      "fusion_refinement_weights": stage_weights(spec, options.all_cloth), "refine": spec["refine"],
-                     "fusion": spec["fusion"]},
+                     "fusion": spec["fusion"], "cleaning": spec["cleaning"]},
         "frames": job.frames, "registered": job.done, "fusion_frames": fusion_frames if len(job.done) > 1 else [],
         "versions": _versions(),
         "timings": timings | {"total": sum(timings.values()), "this_run": time.perf_counter() - t_all},
@@ -220,6 +227,7 @@ def _run_record(job: SequenceJob, seq, stages: dict[str, StageLog], fusion_frame
         "energies": {k: v.energies for k, v in stages.items()},
         "warnings": [w for v in stages.values() for w in v.warnings],
         "reused": {k: v.reused for k, v in stages.items()},
+        "cleaning": stages["registration"].cleaning,
     }
 
 
