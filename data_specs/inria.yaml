@@ -19,6 +19,16 @@ actions: [walk, spin, knee]
 weights: {skin: 100, outside: 100, fit: 1, cpl: 1, prior: 0.1, joints: 100}
 # the registration had no skin to align head, hands and feet by: the refinement moves the pose as well
 refine: {skin_factor: 10, free_pose: true}
+# legs under a skirt or wide trousers: the landmarks give the joints' positions, not the twist of thigh and
+# shin about their axes; near-hinge knees and ankles (flexion about x free, the other axes held) let the
+# hip-knee-ankle plane and the foot fix it (synthetic wide_walk and wide_spin: leg markers 31 -> 23 and
+# 16 -> 11 mm)
+solver:
+  pose_prior_axis_sigma:
+    left_knee: [0.3, 0.02, 0.02]
+    right_knee: [0.3, 0.02, 0.02]
+    left_ankle: [0.3, 0.05, 0.05]
+    right_ankle: [0.3, 0.05, 0.05]
 initialisation: {landmarks: true}
 eval:
   metric: landmark_to_body

@@ -1,6 +1,8 @@
 """The paper's stages on one frame (toolkit.fit.stages) on small synthetic scans of the test model:
 registration (naked, clothed with labels, warm start, given joints), fusion mesh, refinement; FrameFit I/O."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import fit_fusion_mesh, refine_frame, register_frame
 from toolkit.geometry import face_normals
 from toolkit.scan import Scan, read_mesh
+from toolkit.fit.objective import pose_sigma
 from toolkit.specs import load_spec
 
 pytestmark = pytest.mark.skipif(not (MODELS_DIR / "test.npz").exists(), reason="shipped test model not built")
@@ -103,3 +106,18 @@ def test_given_joints_term(model):
     assert np.nanmean(np.linalg.norm(got - joints, axis=1)) < 0.01
     plain = register_frame(frame.scan, model, W, S, joints=joints)
     assert plain.energies["joints"] == 0
+
+
+def test_pose_prior_per_axis_overrides_the_joint_default(model):
+    s = copy.deepcopy(BUFF["solver"])
+    s["pose_prior_sigma"] = {"default": 0.3, "left_knee": 0.2}
+    s["pose_prior_axis_sigma"] = {"right_knee": [0.3, 0.02, 0.05]}
+    sig = pose_sigma(model, s)
+    names = list(model.joint_names)
+    assert np.allclose(sig[names.index("left_knee")], 0.2) and np.allclose(sig[names.index("pelvis")], 0.3)
+    assert np.allclose(sig[names.index("right_knee")], [0.3, 0.02, 0.05])
+    inria = pose_sigma(model, load_spec("synthetic_inria")["solver"])
+    assert inria[names.index("left_knee"), 0] > 5 * inria[names.index("left_knee"), 1]
+    s["pose_prior_axis_sigma"] = {"right_knee": [0.3, 0.02]}
+    with pytest.raises(UnderclothError, match="3 values"):
+        pose_sigma(model, s)
