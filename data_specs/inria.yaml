@@ -29,7 +29,9 @@ solver:
     right_knee: [0.3, 0.02, 0.02]
     left_ankle: [0.3, 0.05, 0.05]
     right_ankle: [0.3, 0.05, 0.05]
-initialisation: {landmarks: true}
+# the landmarks are averaged over frames (Gaussian, 25 ms): their frame-to-frame jitter otherwise bends the
+# spine and twists hidden legs (synthetic wide_walk: registration landmark error 25.3 -> 17.5 mm)
+initialisation: {landmarks: true, smooth_s: 0.025}
 eval:
   metric: landmark_to_body
   bidirectional: false

@@ -155,6 +155,7 @@ keys:
     doc: pose initialisation protocol
     keys:
       landmarks: {type: bool, default: false, doc: initialise the pose from init_joints.npz (given landmarks)}
+      smooth_s: {type: number, min: 0, default: 0, doc: the given landmarks are averaged over frames with Gaussian weights of this scale in seconds (0 = as given)}
   eval:
     type: dict
     doc: evaluation protocol

@@ -25,6 +25,7 @@ from toolkit.body.model import load_model
 from toolkit.datasets import SequenceRef
 from toolkit.errors import UnderclothError
 from toolkit.fit.frame import FrameFit
+from toolkit.fit.landmarks import sequence_landmarks
 from toolkit.fit.stages import fit_fusion_mesh, refine_frame, register_frame
 from toolkit.fusion import FusionScan, merge, thin, unpose_frame
 from toolkit.geometry import mesh_edges
@@ -87,7 +88,7 @@ def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, m
     pose for unposing the fusion scan, not to hug the cloth."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
-    joints = seq.init_joints()
+    joints = sequence_landmarks(seq, spec)
     every_frame = joints is not None and spec["initialisation"]["landmarks"]
     results, prev = [], None
     for frame in frames:
@@ -182,14 +183,14 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
     """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
     shape without fusion) and theta_k, with the labels and l_skin x refine factor; with the spec's
     `refine.free_pose` the pose moves too, held by the given landmarks (init_joints.npz) if any.
-    Also writes T_Fu posed in each frame."""
+    Also writes T_Fu posed in each frame (in the refined pose with free_pose)."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
     weights = stage_weights(spec, all_cloth)
     weights["skin"] *= spec["refine"]["skin_factor"]
     fu = FrameFit.load(layout.fusion_mesh) if use_fusion else None
     free_pose = bool(spec["refine"]["free_pose"])
-    joints = seq.init_joints() if free_pose else None
+    joints = sequence_landmarks(seq, spec) if free_pose else None
     results = []
     for frame in frames:
         npz, reg_path = layout.detailed(frame), layout.registration(frame)
@@ -198,15 +199,15 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
         reg = FrameFit.load(reg_path)
         beta = fu.beta if fu is not None else reg.beta
         template = fu.T_Est if fu is not None else model.rest_shape(reg.beta)
-        if fu is not None:
-            posed = pose_body(model, reg.pose, reg.trans, beta, template).vertices
-            write_ply(layout.posed_fusion(frame), posed * (1.0 / seq.dataset.scale), model.f)
         scan = seq.load_scan(frame, clean=True)
         labels = frame_labels(layout, frame, scan, all_cloth)
         t0 = time.perf_counter()
         given = None if joints is None else joints[seq.frame_index(frame)]
         fit = refine_frame(scan, model, labels, weights, spec["solver"], reg, template, beta, free_pose=free_pose,
                            joints=given)
+        if fu is not None:
+            posed = pose_body(model, fit.pose, fit.trans, beta, template).vertices
+            write_ply(layout.posed_fusion(frame), posed * (1.0 / seq.dataset.scale), model.f)
         fit.save(npz, units=seq.units)
         results.append(fit_summary(fit, frame, time.perf_counter() - t0))
     return results
