@@ -19,7 +19,8 @@ import numpy as np
 from tqdm import tqdm
 
 from eval.layout import MethodSource, result_sequences
-from eval.metrics import body_transforms, sequence_mean, surface_error, unposed_surface_error
+from eval.metrics import (REPORT_PARTS, body_transforms, model_part_labels, part_labels_by_nearest, part_means,
+                          sequence_mean, surface_error, unposed_surface_error)
 from toolkit.body.model import BodyModel, load_model
 from toolkit.datasets import Dataset, split_sequence_name
 from toolkit.errors import UnderclothError
@@ -78,18 +79,32 @@ def read_transforms(ply_path: Path, n_vertices: int, model_name: str | None = No
 @dataclass
 class GroundTruthFrame:
     """One frame's ground-truth body: V (N, 3) metres, F (M, 3), its closest-point query (built once for every
-    method), its skinning transforms (N, 3, 4) or None, and the subject's zero-pose body (V, F) or None."""
+    method), its skinning transforms (N, 3, 4) or None, the subject's zero-pose body (V, F) or None, and
+    the body part (index into REPORT_PARTS) of every vertex (N,) when it is in the subject model's topology,
+    else None (parts then come from the nearest vertices of an estimate in the model's topology)."""
 
     V: np.ndarray
     F: np.ndarray
     query: MeshQuery
     transforms: np.ndarray | None
     rest: tuple[np.ndarray, np.ndarray] | None
+    parts: np.ndarray | None = None
 
     @classmethod
-    def read(cls, path: Path, scale: float, rest: tuple[np.ndarray, np.ndarray] | None) -> "GroundTruthFrame":
+    def read(cls, path: Path, scale: float, rest: tuple[np.ndarray, np.ndarray] | None,
+             model: BodyModel | None = None) -> "GroundTruthFrame":
         V, F = read_body(path, scale)
-        return cls(V, F, MeshQuery(V, F), read_transforms(path, len(V)), rest)
+        parts = model_part_labels(model) if model is not None and len(V) == model.n_vertices else None
+        return cls(V, F, MeshQuery(V, F), read_transforms(path, len(V)), rest, parts)
+
+    def part_labels(self, est_V: np.ndarray, model: BodyModel | None) -> np.ndarray | None:
+        """Part labels (N,) of the ground-truth vertices: its own, else from the nearest vertex of an estimate
+        (Ne, 3) in the topology of `model`, else None."""
+        if self.parts is not None:
+            return self.parts
+        if model is not None and len(est_V) == model.n_vertices:
+            return part_labels_by_nearest(self.V, est_V, model_part_labels(model))
+        return None
 
 
 @dataclass
@@ -129,12 +144,19 @@ class SequenceErrors:
         """The sequence's number: the mean over frames of the per-frame means (mm)."""
         return sequence_mean(self.frame_values(direction, "mean", unposed))
 
+    def part_means(self) -> dict[str, float]:
+        """Ground truth to estimate per body part of REPORT_PARTS: the mean over frames (mm, NaN where unknown)."""
+        rows = [s.get("parts") for s in self.posed if s is not None]
+        return {p: sequence_mean(np.array([r[p] if r else np.nan for r in rows], dtype=np.float64))
+                for p in REPORT_PARTS}
+
     def as_dict(self) -> dict:
         """JSON-ready record with per-frame values and the sequence summary."""
         summary = {d: {s: sequence_mean(self.frame_values(d, s)) for s in ("mean", "median", "rms", "p95")}
                    for d in DIRECTIONS}
         if any(u is not None for u in self.unposed):
             summary["unposed"] = {d: self.mean(d, unposed=True) for d in DIRECTIONS}
+        summary["parts"] = self.part_means()
         return {"subject": self.subject, "sequence": self.seq, "garment": self.garment, "action": self.action,
                 "method": self.method, "frames": self.frames, "missing_frames": self.missing,
                 "per_frame": self.posed, "per_frame_unposed": self.unposed, "summary": summary}
@@ -142,10 +164,15 @@ class SequenceErrors:
 
 def evaluate_frame(gt: GroundTruthFrame, est_path: Path, scale: float,
                    model_name: str | None = None) -> tuple[dict, dict | None]:
-    """Posed summary of one method's body for one frame and, when the body has skinning transforms, the unposed one
-    (against the frame's body unposed with its own transforms, else the subject's minimal body)."""
+    """Posed summary of one method's body for one frame (with `parts`, the ground-truth-to-estimate mean per body
+    part, when parts are known) and, when the body has skinning transforms, the unposed one (against the frame's
+    body unposed with its own transforms, else the subject's minimal body)."""
     est_V, est_F = read_body(est_path, scale)
-    posed = surface_error(gt.V, gt.F, est_V, est_F, gt.query).summary()
+    err = surface_error(gt.V, gt.F, est_V, est_F, gt.query)
+    posed = err.summary()
+    labels = gt.part_labels(est_V, _model(model_name) if model_name else None)
+    if labels is not None:
+        posed["parts"] = part_means(err.gt_to_est, labels)
     est_T = read_transforms(est_path, len(est_V), model_name)
     if est_T is None or (gt.transforms is None and gt.rest is None):
         return posed, None
@@ -198,8 +225,9 @@ def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = Tru
             recs = {m: SequenceErrors(subject, seq, m.name, list(gt_frames)) for m in present}
             models = {m: run_model(m.results(subject, seq)) for m in present}
             rest = ds.minimal_body(subject)
+            gt_model = _model(next((n for n in models.values() if n), ds.model_name(subject)))
             for frame, gt_path in gt_frames.items():
-                gt = GroundTruthFrame.read(gt_path, ds.scale, rest)
+                gt = GroundTruthFrame.read(gt_path, ds.scale, rest, gt_model)
                 for m, files in present.items():
                     posed, unposed = (evaluate_frame(gt, files[frame], ds.scale, models[m]) if frame in files
                                       else (None, None))
@@ -254,6 +282,32 @@ def buff_table(results: BuffResults, direction: str = "forward", unposed: bool =
             if cell:
                 blocks[a][m] = [cell.get(c, float("nan")) for c in cols]
     return Table(columns=cols, blocks=blocks)
+
+
+def part_table(results: BuffResults, garments: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]]:
+    """Ground-truth-to-estimate error per body part: {garment: {method: {part: mm, 'all': mm}}}, each the mean
+    over the garment's sequences (subjects and actions) that have part labels."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for g in _ordered([s.garment for s in results.sequences], garments):
+        for m in results.methods:
+            recs = [r for r in results.sequences if r.garment == g and r.method == m]
+            parts = [r.part_means() for r in recs]
+            if not recs or all(np.isnan(list(p.values())).all() for p in parts):
+                continue
+            row = {p: sequence_mean(np.array([q[p] for q in parts])) for p in REPORT_PARTS}
+            row["all"] = sequence_mean(np.array([r.mean() for r in recs]))
+            out.setdefault(g, {})[m] = row
+    return out
+
+
+def part_table_markdown(table: dict[str, dict[str, dict[str, float]]], garment_names: dict[str, str] | None = None) -> str:
+    """The per-part table as Markdown: a header row per garment, one row per method, a column per part."""
+    cols = [*REPORT_PARTS, "all"]
+    lines = ["| method | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+    for g, rows in table.items():
+        lines.append(f"| **{(garment_names or {}).get(g, g)}** |" + " |" * len(cols))
+        lines += [f"| {m} | " + " | ".join(_fmt(row[c]) for c in cols) + " |" for m, row in rows.items()]
+    return "\n".join(lines) + "\n"
 
 
 def _fmt(v: float) -> str:

@@ -18,6 +18,8 @@ from toolkit.body.model import BodyModel
 from toolkit.geometry import MeshQuery
 
 MM_PER_M = 1000.0
+REPORT_PARTS = {"head": ("head",), "hands": ("hands",), "feet": ("feet",), "arms": ("upper_arms", "forearms"),
+                "legs": ("thighs", "calves"), "torso": ("torso",)}
 
 
 @dataclass(frozen=True)
@@ -125,3 +127,28 @@ def sequence_mean(frame_means: np.ndarray) -> float:
     """A sequence's number: the mean over its frames (F,) of the per-frame means, ignoring frames without a value (NaN)."""
     v = np.asarray(frame_means, dtype=np.float64)
     return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+
+
+def model_part_labels(model: BodyModel) -> np.ndarray:
+    """Index into REPORT_PARTS (N,) of every vertex of a body model, from its semantic groups."""
+    from toolkit.body.parts import semantic_groups
+
+    groups = semantic_groups(model)
+    labels = np.full(model.n_vertices, -1, dtype=np.int64)
+    for k, names in enumerate(REPORT_PARTS.values()):
+        labels[np.logical_or.reduce([groups[n] for n in names])] = k
+    return labels
+
+
+def part_labels_by_nearest(V: np.ndarray, labelled_V: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Part labels (N,) of points V (N, 3): those of their nearest vertex of a labelled mesh (M, 3), (M,)."""
+    from toolkit.geometry import PointIndex
+
+    return labels[PointIndex(labelled_V).nearest(V)[1]]
+
+
+def part_means(dist: np.ndarray, labels: np.ndarray) -> dict[str, float]:
+    """Mean distance in mm per part of REPORT_PARTS (NaN for a part without points) of distances dist (N,)
+    in metres with part labels (N,)."""
+    return {name: float(dist[labels == k].mean() * MM_PER_M) if np.any(labels == k) else float("nan")
+            for k, name in enumerate(REPORT_PARTS)}

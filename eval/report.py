@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from eval import plots
-from eval.buff import BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, read_body, table_csv, table_markdown
+from eval.buff import (BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, part_table, part_table_markdown,
+                       read_body, table_csv, table_markdown)
 from eval.html_report import write_html_report
 from eval.inria import LandmarkErrors, cumulative_curve, evaluate_inria, marker_table
 from eval.layout import MethodSource, discover_methods, parse_results_arg, select_methods, sort_methods
@@ -208,6 +209,11 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
              md["forward"], ""]
     if proto.paper:
         lines += ["The paper's averages on the real BUFF data, for reference:", "", proto.paper_markdown(), ""]
+    parts = part_table(res, proto.garments)
+    if parts:
+        lines += ["By body part (ground truth to estimate, mm; parts of the body model's segmentation, arms and legs "
+                  "whole, the neck with the head; mean over each cloth style's sequences):", "",
+                  part_table_markdown(parts, proto.garment_names), ""]
     lines += ["Symmetric (mean of ground truth to estimate and estimate to ground truth):", "",
               md["symmetric"], ""]
     if unposed:
@@ -236,7 +242,7 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
     if res.no_ground_truth:
         lines += ["Sequences without per-frame ground truth (not evaluated): "
                   + ", ".join(f"{s}/{q}" for s, q in res.no_ground_truth), ""]
-    return lines, {k: t.as_dict() for k, t in tables.items()}
+    return lines, {**{k: t.as_dict() for k, t in tables.items()}, "parts": parts}
 
 
 def inria_section(report_dir: Path, marks: list[LandmarkErrors], proto: Protocol) -> tuple[list[str], dict]:
@@ -279,7 +285,8 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
     found: list[MethodSource] = []
     for arg in results:
         label, path = parse_results_arg(arg)
-        found += discover_methods(path, label, with_registration=proto.registration_is_body)
+        found += discover_methods(path, label, with_registration=proto.registration_is_body
+                                  or "registration" in (method_patterns or []))
     methods = select_methods(sort_methods(found), method_patterns)
     if not methods:
         raise UnderclothError(f"{', '.join(results)}: no method folders with per-frame bodies "

@@ -114,3 +114,19 @@ def test_unposed_error_keeps_shape_error(toy_model):
     assert e.forward.mean == pytest.approx(2.0, abs=0.05)
     at_rest = unposed_surface_error(V0, F, est.vertices, F, est.vertex_transforms)
     assert at_rest.forward.mean == pytest.approx(e.forward.mean, abs=1e-9)
+
+
+def test_part_means_by_model_parts_and_by_nearest_vertex():
+    from eval.metrics import REPORT_PARTS, model_part_labels, part_labels_by_nearest, part_means
+    from toolkit.body import load_model
+
+    model = load_model("test")
+    labels = model_part_labels(model)
+    assert labels.min() == 0 and set(np.unique(labels)) == set(range(len(REPORT_PARTS)))
+    dist = (labels + 1) * 0.001
+    means = part_means(dist, labels)
+    assert list(means) == list(REPORT_PARTS)
+    assert means["head"] == pytest.approx(1.0) and means["torso"] == pytest.approx(6.0)
+    shifted = model.v_template + 0.001
+    np.testing.assert_array_equal(part_labels_by_nearest(shifted, model.v_template, labels), labels)
+    assert np.isnan(part_means(dist, np.zeros_like(labels))["feet"])

@@ -78,6 +78,10 @@ def test_eval_on_generated_data(tmp_path, perturbed_copies):
         assert 1.8 < table["fusion"]["average"] <= 2.0
         assert table["fusion"]["average"] < table["naive"]["average"] <= 6.0
         assert len(list((rep / "heatmaps").glob("*.png"))) == len(garments)
+        parts = doc["buff_tables"]["parts"][garments[0]]
+        assert set(parts["fusion"]) == {"head", "hands", "feet", "arms", "legs", "torso", "all"}
+        assert all(1.5 < v <= 2.0 for v in parts["fusion"].values()) and parts["detailed"]["hands"] < 1e-3
+        assert "By body part" in (rep / "report.md").read_text()
         if kind == "inria":
             marks = {m["method"]: m["mean"] for m in doc["landmarks"]}
             assert marks["detailed"] == pytest.approx(0.0, abs=1e-3)

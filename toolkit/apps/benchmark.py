@@ -1,10 +1,12 @@
 """`undercloth benchmark`: generate (or reuse) synthetic BUFF- and INRIA-like data, run the method,
 the all-cloth ablation and both baselines, and write one report folder.
 
-Layout under `--out`: `data/buff`, `data/inria` (generated datasets),
-`results/buff` (detailed, fusion, naive, visible_skin), `results/buff_all_cloth`,
-`results/inria`, and `report/` (report.md with the BUFF tables, landmark
-curves, plots, heat maps, timings per stage and machine info).
+Layout under `--out`: `data/buff`, `data/inria`, `data/buff_out_of_model` (generated datasets; the
+last one's subjects have personal shapes outside the models' shape space and are posed by another
+rig, see `toolkit.synth.subject`, and include a naked sequence), `results/buff` (detailed, fusion,
+naive, visible_skin), `results/buff_all_cloth`, `results/inria`, `results/buff_out_of_model` (+
+`_all_cloth`), and `report/` (report.md with the BUFF tables, per-part errors, landmark curves, plots,
+heat maps, timings per stage and machine info).
 """
 
 from __future__ import annotations
@@ -22,39 +24,47 @@ from toolkit.io_atomic import atomic_path
 from toolkit.results import REGISTRATION, ResultsLayout
 
 METHOD_ROWS = ["naive", "visible_skin", "all_cloth/detailed", "fusion", "detailed"]
+OUT_OF_MODEL_ROWS = ["naive", "registration", "all_cloth/detailed", "fusion", "detailed"]
 
 
 @dataclass(frozen=True)
 class Plan:
-    """What the benchmark generates and fits: subjects, garments and actions per kind,
-    seconds per sequence, frames fitted (a:b:step) and scan resolution."""
+    """What the benchmark generates and fits: subjects, garments and actions per kind (the
+    out-of-model BUFF-like set does the BUFF actions), seconds per sequence, frames fitted (a:b:step)
+    and scan resolution."""
 
     subjects: int
     buff_garments: tuple[str, ...]
     buff_actions: tuple[str, ...]
     inria_garments: tuple[str, ...]
     inria_actions: tuple[str, ...]
+    out_of_model_garments: tuple[str, ...]
     seconds: float
     frames: str
     resolution: int
 
 
 QUICK = Plan(subjects=1, buff_garments=("shortlong", "shortshort"), buff_actions=("hips",),
-             inria_garments=("wide",), inria_actions=("walk",), seconds=0.5, frames="0:30:3",
+             inria_garments=("wide",), inria_actions=("walk",),
+             out_of_model_garments=("minimal", "shortlong", "shortshort"), seconds=0.5, frames="0:30:3",
              resolution=100_000)
 FULL = Plan(subjects=2, buff_garments=("shortlong", "shortshort"),
             buff_actions=("tilt_twist_left", "hips", "shoulders_mill"), inria_garments=("wide", "layered"),
-            inria_actions=("walk", "spin", "knee"), seconds=2.0, frames="0::3", resolution=100_000)
+            inria_actions=("walk", "spin", "knee"),
+            out_of_model_garments=("minimal", "underwear", "shortlong", "shortshort"), seconds=2.0, frames="0::3",
+            resolution=100_000)
 
 
-def _generate(root: Path, kind: str, plan: Plan, garments, actions, seed: int) -> None:
+def _generate(root: Path, kind: str, plan: Plan, garments, actions, seed: int,
+              subject_model: str = "in_model") -> None:
     from toolkit.synth.generate import SynthConfig, generate
 
     if (root / "dataset.json").is_file():
         return
-    print(f"generating {kind}-like data in {root} ...")
+    print(f"generating {kind}-like data ({subject_model} subjects) in {root} ...")
     generate(SynthConfig(out=root, kind=kind, subjects=plan.subjects, garments=list(garments),
-                         actions=list(actions), seconds=plan.seconds, resolution=plan.resolution, seed=seed))
+                         actions=list(actions), seconds=plan.seconds, resolution=plan.resolution, seed=seed,
+                         subject_model=subject_model))
 
 
 def _share_registration(src: Path, dst: Path) -> None:
@@ -113,6 +123,8 @@ def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, schedu
     t0 = time.perf_counter()
     _generate(data / "buff", "buff", plan, plan.buff_garments, plan.buff_actions, seed)
     _generate(data / "inria", "inria", plan, plan.inria_garments, plan.inria_actions, seed + 1)
+    _generate(data / "buff_out_of_model", "buff", plan, plan.out_of_model_garments, plan.buff_actions, seed + 2,
+              "out_of_model")
     t_data = time.perf_counter() - t0
     opts = dict(frames=plan.frames, workers=workers, scheduler=scheduler)
 
@@ -123,19 +135,30 @@ def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, schedu
     fit_path(data / "buff", results / "buff_all_cloth", FitOptions(all_cloth=True, **opts))
     fit_path(data / "inria", results / "inria", FitOptions(**opts))
     run_baselines(results / "inria", ("naive",), workers=workers, scheduler=scheduler)
+    oom, oom_all_cloth = results / "buff_out_of_model", results / "buff_out_of_model_all_cloth"
+    fit_path(data / "buff_out_of_model", oom, FitOptions(**opts))
+    run_baselines(oom, ("naive",), workers=workers, scheduler=scheduler)
+    _share_registration(oom, oom_all_cloth)
+    fit_path(data / "buff_out_of_model", oom_all_cloth, FitOptions(all_cloth=True, **opts))
     t_fit = time.perf_counter() - t0
 
     buff_report = run_eval([str(results / "buff"), f"all_cloth={results / 'buff_all_cloth'}"], data / "buff",
                            report / "buff", METHOD_ROWS)
     inria_report = run_eval([str(results / "inria")], data / "inria", report / "inria",
                             ["naive", "registration", "fusion", "detailed"])
+    oom_report = run_eval([str(oom), f"all_cloth={oom_all_cloth}"], data / "buff_out_of_model",
+                          report / "buff_out_of_model", OUT_OF_MODEL_ROWS)
     header = [f"# undercloth benchmark ({'quick' if quick else 'full'})", "",
               f"Synthetic data: {plan.subjects} subject(s); BUFF-like {', '.join(plan.buff_garments)} x "
               f"{', '.join(plan.buff_actions)}; INRIA-like {', '.join(plan.inria_garments)} x "
-              f"{', '.join(plan.inria_actions)}; {plan.seconds:g} s at 60 fps, ~{plan.resolution} scan vertices, "
+              f"{', '.join(plan.inria_actions)}; out-of-model BUFF-like {', '.join(plan.out_of_model_garments)} "
+              f"(shape outside the shape space, another rig; `registration` is T_cloth, the body on a naked "
+              f"scan); {plan.seconds:g} s at 60 fps, ~{plan.resolution} scan vertices, "
               f"frames {plan.frames} fitted. Wall time: data {t_data:.0f} s, fitting {t_fit:.0f} s "
               f"({workers} workers).", ""]
     header += ordering_check(buff_report / "results.json")
-    path = _merge_reports({"buff": buff_report, "inria": inria_report}, report, header)
+    header += ["Out of model: " + line for line in ordering_check(oom_report / "results.json")[:1]] + [""]
+    path = _merge_reports({"buff": buff_report, "inria": inria_report, "buff_out_of_model": oom_report}, report,
+                          header)
     print(f"report: {path}")
     return path
