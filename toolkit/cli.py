@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
+import os
 import sys
+import tempfile
 
 from toolkit.errors import UnderclothError
 
@@ -21,6 +24,17 @@ def _build_parser() -> argparse.ArgumentParser:
         if name.startswith("_add_"):
             value(sub)
     return parser
+
+
+def _finite(text: str) -> float:
+    """argparse type: a finite number (nan and inf are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
 
 
 def _add_eval(sub):
@@ -146,7 +160,7 @@ def _run_fit(args) -> int:
 def _add_demo(sub):
     p = sub.add_parser("demo", help="generate a synthetic sequence, fit it, evaluate it (the README's main job)")
     p.add_argument("--out", default="out/demo", help="folder for data, results and report (default out/demo)")
-    p.add_argument("--seconds", type=float, default=1.0, help="length of the synthetic sequence (default 1 s)")
+    p.add_argument("--seconds", type=_finite, default=1.0, help="length of the synthetic sequence (default 1 s)")
     p.add_argument("--frames", default="0:60:3", help="frames to fit, a:b:step (default 0:60:3)")
     p.add_argument("--resolution", type=int, default=100_000, help="scan vertices (default 100k)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
@@ -176,7 +190,7 @@ def _add_synth(sub):
     p.add_argument("--actions", nargs="+", metavar="NAME", help="actions (default: the kind's three)")
     length = p.add_mutually_exclusive_group()
     length.add_argument("--frames", type=int, help="frames per sequence")
-    length.add_argument("--seconds", type=float, default=2.0, help="sequence length in seconds (default 2)")
+    length.add_argument("--seconds", type=_finite, default=2.0, help="sequence length in seconds (default 2)")
     p.add_argument("--resolution", type=int, default=100_000, help="target scan vertices (default 100000)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--skin-like", choices=["auto", "all", "none"], default="auto",
@@ -184,7 +198,7 @@ def _add_synth(sub):
     p.add_argument("--subject-model", choices=["in_model", "out_of_model"], default="in_model",
                    help="in_model: shape and skinning of the fitting model; out_of_model: personal shape outside "
                         "its shape space (belly, muscles, broad field), posed by another rig (default in_model)")
-    p.add_argument("--noise-mm", type=float, default=1.0, help="scanner noise sigma along the normal (default 1 mm)")
+    p.add_argument("--noise-mm", type=_finite, default=1.0, help="scanner noise sigma along the normal (default 1 mm)")
     p.add_argument("--workers", type=int, help="processes making frames (default: the cores, fewer for small "
                                                "jobs; the output does not depend on it)")
     p.add_argument("--preview", nargs="?", const="", metavar="PNG",
@@ -234,14 +248,48 @@ def _run_benchmark(args) -> int:
     return 0
 
 
+def _check_out(args) -> None:
+    """Before any work: the --out folder (when the command has one) must be a folder this user can write."""
+    from pathlib import Path
+
+    out = getattr(args, "out", None)
+    if out is None:
+        return
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise UnderclothError(f"--out {out}: this is a file, not a folder; give a folder for the results")
+    path.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryFile(dir=path):
+        pass
+
+
+def _quiet_stdout() -> None:
+    """Send what is left of stdout to /dev/null (its reader has gone, e.g. `| head`)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        _check_out(args)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return code
     except UnderclothError as exc:
         print(f"undercloth: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("undercloth: interrupted; finished results are kept, the same command resumes", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 141  # as if killed by SIGPIPE, like other tools in a pipe
+    except OSError as exc:  # the file system refused: permissions, a full disk, a file where a folder goes
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"undercloth: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

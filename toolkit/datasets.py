@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,8 +89,11 @@ def _check_meta(meta: dict, path: Path) -> dict:
     if "units" in meta and meta["units"] not in UNIT_SCALE:
         fail("units", f"{meta['units']!r} is not one of {', '.join(UNIT_SCALE)}")
     if "fps" in meta and (isinstance(meta["fps"], bool) or not isinstance(meta["fps"], (int, float))
-                          or meta["fps"] <= 0):
+                          or not math.isfinite(meta["fps"]) or meta["fps"] <= 0):
         fail("fps", f"expected a positive number, got {meta['fps']!r}")
+    bad = _non_finite(meta)
+    if bad:
+        fail(bad, "NaN and Infinity are not numbers; give a finite value")
     subjects = meta.get("subjects", {})
     if not isinstance(subjects, dict):
         fail("subjects", "expected an object {\"<subject>\": {\"gender\": ...}}")
@@ -99,6 +103,19 @@ def _check_meta(meta: dict, path: Path) -> dict:
         if info.get("gender") is not None and info["gender"] not in GENDERS:
             fail(f"subjects.{subject}.gender", f"{info['gender']!r} is not one of {', '.join(GENDERS)}")
     return meta
+
+
+def _non_finite(value, where: str = "") -> str | None:
+    """The key path of the first NaN or infinite number in parsed JSON, or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return where
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _non_finite(item, f"{where}.{key}" if where and isinstance(key, str) else
+                            f"{where}[{key}]" if where else str(key))
+        if found is not None:
+            return found
+    return None
 
 
 def _find_meta(folder: Path, levels: int) -> Path | None:

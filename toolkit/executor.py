@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import threading
 import uuid
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
@@ -43,10 +44,16 @@ _clients: dict = {}
 _clients_lock = threading.Lock()
 
 
-def _single_thread_env() -> None:
-    """Keep BLAS/OpenMP to one thread per worker process so N workers use N cores."""
+def _worker_init() -> None:
+    """Set up a worker process: one BLAS/OpenMP thread (so N workers use N cores), and Ctrl-C ends it
+    quietly (the parent reports the interrupt once; unfinished temporary files are removed)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
+    signal.signal(signal.SIGINT, _exit_quietly)
+
+
+def _exit_quietly(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 def is_distributed(scheduler: str | None) -> bool:
@@ -185,7 +192,7 @@ def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, schedul
         return [fn(*item) for item in tqdm(items, desc=desc, unit="task", leave=False)]
     results: list = [None] * len(items)
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_single_thread_env) as pool:
+        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_worker_init) as pool:
             futures = {pool.submit(fn, *item): i for i, item in enumerate(items)}
             for fut in tqdm(as_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
                 results[futures[fut]] = fut.result()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import tempfile
@@ -16,7 +17,9 @@ os.umask(_UMASK)
 
 @contextmanager
 def atomic_path(path: str | Path):
-    """Yield a temporary path in the target's folder; rename it to `path` if the block succeeds."""
+    """Yield a temporary path in the target's folder; if the block succeeds, flush it to disk and
+    rename it to `path`, then flush the folder, so that after a crash or power cut `path` holds
+    either its old content or the complete new one, never a part."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
@@ -24,10 +27,24 @@ def atomic_path(path: str | Path):
     os.chmod(tmp, 0o666 & ~_UMASK)
     try:
         yield Path(tmp)
+        _fsync(tmp)
         os.replace(tmp, path)
+        _fsync(path.parent, os.O_DIRECTORY)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _fsync(path, flags: int = 0) -> None:
+    """Flush a file's (or folder's) data to the disk; file systems that cannot (EINVAL) are let be."""
+    fd = os.open(path, os.O_RDONLY | flags)
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno != errno.EINVAL:
+            raise
+    finally:
+        os.close(fd)
 
 
 def write_json(path: str | Path, obj) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 from functools import lru_cache
 from pathlib import Path
 
@@ -83,6 +84,8 @@ def _check(value, rule: dict, where: str, path: Path, required: bool) -> None:
         fail(f"is empty; expected a {rule['type']}")
     if not _type_ok(value, rule["type"]):
         fail(f"expected a {rule['type']}, got {type(value).__name__} {value!r}")
+    if rule["type"] == "number" and not math.isfinite(value):
+        fail(f"{value!r} is not a finite number")
     if "enum" in rule and value not in rule["enum"]:
         fail(f"{value!r} is not one of {', '.join(map(str, rule['enum']))}")
     if "min" in rule and value < rule["min"]:
