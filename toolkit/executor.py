@@ -20,6 +20,7 @@ default 3): the run then stops with what it has written kept.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import signal
 import threading
@@ -45,11 +46,13 @@ _clients_lock = threading.Lock()
 
 
 def _worker_init() -> None:
-    """Set up a worker process: one BLAS/OpenMP thread (so N workers use N cores), and Ctrl-C ends it
-    quietly (the parent reports the interrupt once; unfinished temporary files are removed)."""
+    """Set up a worker process: one BLAS/OpenMP thread (so N workers use N cores); Ctrl-C is the
+    parent's to handle (it stops the workers with SIGTERM, which ends them quietly, removing their
+    unfinished temporary files)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
-    signal.signal(signal.SIGINT, _exit_quietly)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_quietly)
 
 
 def _exit_quietly(signum, frame):
@@ -193,9 +196,14 @@ def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, schedul
     results: list = [None] * len(items)
     try:
         with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_worker_init) as pool:
-            futures = {pool.submit(fn, *item): i for i, item in enumerate(items)}
-            for fut in tqdm(as_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
-                results[futures[fut]] = fut.result()
+            try:
+                futures = {pool.submit(fn, *item): i for i, item in enumerate(items)}
+                for fut in tqdm(as_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
+                    results[futures[fut]] = fut.result()
+            except KeyboardInterrupt:
+                for process in multiprocessing.active_children():
+                    process.terminate()
+                raise
     except BrokenProcessPool as exc:
         raise UnderclothError(f"{desc}: a worker process died (out of memory?); finished results are kept, "
                               "run the same command again to do the rest") from exc
