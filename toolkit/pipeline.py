@@ -3,8 +3,10 @@
 Registration, segmentation, fusion scan, fusion mesh, detail refinement (toolkit.tasks; the paper's
 stages on a frame in toolkit.fit.stages). Every stage writes its results in the results layout
 (docs/data-layout.md, toolkit.results) through atomic writes and skips what is already there unless
-`force`; frames are independent tasks (registration in chunks of consecutive frames, so each
-warm-starts from the previous one) that run here, in a process pool, or on a Dask cluster.
+`force`; what is there counts only if this run's settings made it (toolkit.provenance: otherwise the
+stage and the later ones are redone), and one run at a time writes a sequence's results. Frames are
+independent tasks (registration in chunks of consecutive frames, so each warm-starts from the
+previous one) that run here, in a process pool, or on a Dask cluster.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from toolkit.datasets import Dataset, SequenceRef
 from toolkit.errors import UnderclothError
 from toolkit.executor import check_cluster, chunks, run_concurrently, run_tasks, slots
 from toolkit.fusion import sample_frames
-from toolkit.results import ResultsLayout
+from toolkit.provenance import file_stamp, prepare_stage, run_lock, stage_keys
+from toolkit.results import DETAILED, FUSION, REGISTRATION, ResultsLayout
 from toolkit.segment.sequence import sequence_appearance, sequence_geometry
 from toolkit.tasks import build_fusion, cached_model, refine_frames, register_chunk, segment_frames, stage_weights
 
@@ -78,6 +81,7 @@ class SequenceJob:
     options: FitOptions
     run_kw: dict
     done: list[int] = field(default_factory=list)
+    keys: dict = field(default_factory=dict)
 
 
 def select_frames(frames: list[int], spec: str | None) -> list[int]:
@@ -201,7 +205,25 @@ def _refinement(job: SequenceJob) -> StageLog:
     return st
 
 
-def _timed(stage, *args) -> StageLog:
+def _stage_keys(job: SequenceJob, seq) -> dict[str, str]:
+    """The key of each stage for this run (toolkit.provenance): spec, model file, frames, scans, flags."""
+    o = job.options
+    inputs = [file_stamp(seq.scan_path(f)) for f in job.frames] + [file_stamp(seq.path / "init_joints.npz")]
+    model = [job.model_name, *file_stamp(resolve_model_path(job.model_name))[1:]]
+    return stage_keys(job.ref.spec, model, job.frames, o.chunk or REGISTRATION_CHUNK, inputs, o.all_cloth,
+                      o.max_fusion_points)
+
+
+def _stage_outputs(layout: ResultsLayout) -> dict[str, list[Path]]:
+    """What each stage writes (the baselines derive from the registrations)."""
+    return {"registration": [layout.method_dir(m) for m in (REGISTRATION, *BASELINES)],
+            "segmentation": [layout.labels_dir], "fusion": [layout.method_dir(FUSION)],
+            "refinement": [layout.method_dir(DETAILED)]}
+
+
+def _timed(job: SequenceJob, name: str, stage, *args) -> StageLog:
+    """Run stage `name`, timed, once outputs that other settings made are removed."""
+    prepare_stage(job.layout.folder, name, job.keys, _stage_outputs(job.layout))
     t0 = time.perf_counter()
     st = stage(*args)
     st.seconds = time.perf_counter() - t0
@@ -232,7 +254,8 @@ def _run_record(job: SequenceJob, seq, stages: dict[str, StageLog], fusion_frame
 
 
 def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
-    """Run the five stages on one sequence and write `run.json`; returns its content."""
+    """Run the five stages on one sequence and write `run.json`; returns its content. A second run
+    into the same results meanwhile stops with an error naming this one."""
     model_name = options.model or seq.dataset.model_name(seq.subject)
     if model_name not in SHIPPED:
         model_name = str(resolve_model_path(model_name).absolute())
@@ -240,15 +263,18 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
     job = SequenceJob(SequenceRef.of(seq), ResultsLayout.of(Path(out_root).absolute(), seq.subject, seq.name),
                       model_name, select_frames(seq.frames, options.frames), options,
                       dict(workers=slots(options.workers, options.scheduler), scheduler=options.scheduler))
+    job.keys = _stage_keys(job, seq)
     t_all = time.perf_counter()
     log.info("%s/%s: %d frames, model %s, %s", seq.subject, seq.name, len(job.frames), model_name,
              "all cloth" if options.all_cloth else "segmented")
-    stages = {"registration": _timed(_registration, job, seq), "segmentation": _timed(_segmentation, job, seq)}
-    fusion_frames = sample_frames(job.done, seq.fps, job.ref.spec["fusion"]["sample_period_s"])
-    stages["fusion"] = _timed(_fusion, job, seq, fusion_frames)
-    stages["refinement"] = _timed(_refinement, job)
-    run = _run_record(job, seq, stages, fusion_frames, t_all)
-    job.layout.write_run(run)
+    with run_lock(job.layout.folder):
+        stages = {"registration": _timed(job, "registration", _registration, job, seq),
+                  "segmentation": _timed(job, "segmentation", _segmentation, job, seq)}
+        fusion_frames = sample_frames(job.done, seq.fps, job.ref.spec["fusion"]["sample_period_s"])
+        stages["fusion"] = _timed(job, "fusion", _fusion, job, seq, fusion_frames)
+        stages["refinement"] = _timed(job, "refinement", _refinement, job)
+        run = _run_record(job, seq, stages, fusion_frames, t_all)
+        job.layout.write_run(run)
     return run
 
 

@@ -69,6 +69,17 @@ def frame_labels(layout: ResultsLayout, frame: int, scan: Scan, all_cloth: bool 
     return labels[scan.source_index].astype(np.int64)
 
 
+def intact_fit(path) -> FrameFit | None:
+    """The frame fit at path, or None when there is none or it is damaged (then it is redone)."""
+    if not path.is_file():
+        return None
+    try:
+        return FrameFit.load(path)
+    except UnderclothError as exc:
+        log.warning("%s; redoing it", exc)
+        return None
+
+
 def _given_joints(joints: np.ndarray | None, row: int) -> np.ndarray | None:
     """A frame's given joints (J, 3) when at least 3 are known, else None."""
     if joints is None:
@@ -93,8 +104,9 @@ def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, m
     results, prev = [], None
     for frame in frames:
         npz = layout.registration(frame)
-        if layout.is_done(REGISTRATION, frame) and not force:
-            prev = FrameFit.load(npz)
+        reused = intact_fit(npz) if layout.is_done(REGISTRATION, frame) and not force else None
+        if reused is not None:
+            prev = reused
             results.append({"frame": frame, "reused": True})
             continue
         try:
@@ -160,7 +172,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mod
     """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
-    if layout.fusion_mesh.is_file() and not force:
+    if not force and intact_fit(layout.fusion_mesh) is not None:
         return {"reused": True}
     t0 = time.perf_counter()
     fused, betas = _fusion_scan(seq, frames, layout, model, all_cloth, max_points)
@@ -194,7 +206,8 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
     results = []
     for frame in frames:
         npz, reg_path = layout.detailed(frame), layout.registration(frame)
-        if (layout.is_done(DETAILED, frame) and not force) or not reg_path.is_file():
+        finished = layout.is_done(DETAILED, frame) and not force and intact_fit(npz) is not None
+        if finished or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
         beta = fu.beta if fu is not None else reg.beta

@@ -115,11 +115,11 @@ def segment_and_write(seq, frame: int, fits: ResultsLayout, out: ResultsLayout, 
     else:
         seg = segment_frame(scan, V, model.f, appearance, prior, spec, all_cloth=all_cloth, edges=edges)
     write_npy(out.vertex_labels(frame), seg.vertex_labels.astype(np.int8))
-    write_npy(out.labels(frame), seg.point_labels.astype(np.int8))
     if with_preview:
         title = (f"{seq.subject}/{seq.name} frame {frame}: skin / cloth segmentation"
                  + (" (all cloth)" if all_cloth else ""))
         preview(out.labels_preview(frame), V, model.f, seg.vertex_labels, title, scan, seg.point_labels)
+    write_npy(out.labels(frame), seg.point_labels.astype(np.int8))  # last: it marks the frame done
     counts = np.bincount(seg.point_labels, minlength=len(CLASS_NAMES))
     return {"seconds": time.perf_counter() - t0, "points": dict(zip(CLASS_NAMES, map(int, counts)))}
 

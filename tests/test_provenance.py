@@ -1,0 +1,73 @@
+"""Stage keys, stale outputs and the results-folder lock."""
+
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from toolkit.errors import UnderclothError
+from toolkit.provenance import LOCK, prepare_stage, run_lock, stage_keys
+
+BASE = dict(spec={"weights": {"fit": 1.0}, "path": "/a/buff.yaml"}, model=["test.npz", 10, 1], frames=[1, 2],
+            chunk=10, inputs=[["s.000001.ply", 5, 7]], all_cloth=False, fusion_points=1000)
+
+
+@pytest.mark.parametrize("change, first_changed", [
+    (dict(spec={"weights": {"fit": 2.0}, "path": "/a/buff.yaml"}), "registration"),
+    (dict(model=["female.npz", 10, 1]), "registration"),
+    (dict(frames=[1, 3]), "registration"),
+    (dict(chunk=5), "registration"),
+    (dict(inputs=[["s.000001.ply", 5, 8]]), "registration"),
+    (dict(all_cloth=True), "segmentation"),
+    (dict(fusion_points=2000), "fusion"),
+    (dict(spec={"weights": {"fit": 1.0}, "path": "/elsewhere/buff.yaml"}), None),
+])
+def test_each_setting_changes_its_stage_and_the_later_ones(change, first_changed):
+    before, after = stage_keys(**BASE), stage_keys(**{**BASE, **change})
+    changed = [s for s in before if before[s] != after[s]]
+    stages = list(before)
+    assert changed == ([] if first_changed is None else stages[stages.index(first_changed):])
+
+
+def _outputs(folder):
+    names = {"registration": ["registration"], "segmentation": ["labels"], "fusion": ["fusion"],
+             "refinement": ["detailed"]}
+    return {stage: [folder / n for n in folders] for stage, folders in names.items()}
+
+
+def test_stale_stage_removes_its_outputs_and_later_ones(tmp_path):
+    outputs = _outputs(tmp_path)
+    for paths in outputs.values():
+        paths[0].mkdir()
+        (paths[0] / "x.npz").write_bytes(b"old")
+    keys = stage_keys(**BASE)
+    assert prepare_stage(tmp_path, "registration", keys, outputs)  # no record: outputs of unknown settings
+    assert not any(p.exists() for paths in outputs.values() for p in paths)
+    for stage in keys:  # a run: each stage is prepared, then writes its outputs
+        assert not prepare_stage(tmp_path, stage, keys, outputs)
+        outputs[stage][0].mkdir()
+    for stage in keys:  # the same settings again: every output is kept
+        assert not prepare_stage(tmp_path, stage, keys, outputs)
+    other = stage_keys(**{**BASE, "all_cloth": True})
+    assert not prepare_stage(tmp_path, "registration", other, outputs)
+    assert prepare_stage(tmp_path, "segmentation", other, outputs)
+    assert outputs["registration"][0].exists() and not outputs["refinement"][0].exists()
+
+
+def test_second_run_is_refused_and_an_ended_ones_lock_taken_over(tmp_path):
+    with run_lock(tmp_path):
+        assert (tmp_path / LOCK).read_text() == f"{os.getpid()}@{socket.gethostname()}"
+        with pytest.raises(UnderclothError, match=f"pid {os.getpid()}.*another --out"):
+            with run_lock(tmp_path):
+                pass
+    assert not (tmp_path / LOCK).exists()
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / LOCK).write_text(f"{ended.stdout.strip()}@{socket.gethostname()}")
+    with run_lock(tmp_path):
+        assert (tmp_path / LOCK).read_text().startswith(f"{os.getpid()}@")
+    (tmp_path / LOCK).write_text("123@another-machine")
+    with pytest.raises(UnderclothError, match="another-machine"):
+        with run_lock(tmp_path):
+            pass
