@@ -135,10 +135,14 @@ def test_a_changed_setting_redoes_what_it_affects(dataset, fitted, tmp_path, cha
 
 
 def _start_fit(dataset, out):
+    """`undercloth fit` in its own process group, with Ctrl-C handled as in a terminal (a child inherits
+    an ignored SIGINT from its parent, which a test runner with clusters and pools may have set)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     args = ["fit", str(dataset), "--out", str(out), "--model", "test", "--workers", "2", "--chunk", "1"]
-    return subprocess.Popen([sys.executable, "-m", "toolkit.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env, start_new_session=True)
+    cli = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+           f"sys.argv = ['undercloth', *{args!r}]; runpy.run_module('toolkit.cli', run_name='__main__')")
+    return subprocess.Popen([sys.executable, "-c", cli], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                            start_new_session=True)
 
 
 def _interrupt_when(proc, folder: Path, sig) -> str:
