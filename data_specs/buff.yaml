@@ -62,6 +62,45 @@ solver:
   max_rotation_step: 3.0
   tolerance: 0.001
   blas_threads: 1
+  # the cold-start pose search (toolkit.fit.pose_search); limits and grids are given for the left limbs
+  # (the right ones mirrored), limb directions in the frame of the limb's parent (Y up, +Z front, +X left)
+  pose_search:
+    points: 500
+    scan_points: 1000
+    grid_cell_m: 0.02
+    sigma_m: 0.03
+    coverage_weight: 1.0
+    explained_m: 0.02
+    coverage_share: 0.25
+    yaw_steps: 12
+    pitch_deg: [0, 45, 80]
+    drop_m: [0, 0.25, 0.5]
+    icp_steps: 4
+    icp_reach_m: 0.1
+    roots: 4
+    spine_pitch_deg: [-20, 0, 25, 50, 75]
+    spine_roll_deg: [-30, 0, 30]
+    spine_yaw_deg: [-60, -30, 0, 30, 60]
+    directions: 64
+    refine_deg: 12
+    refine_rounds: 2
+    passes: 2
+    candidates: 2
+    limbs:
+      arm:
+        joints: [left_shoulder, left_elbow, left_wrist]
+        bend: [0, 0, 1]
+        bend_deg: [0, 50, 100, 140]
+        bend_range_deg: [0, 150]
+        twist_deg: [-90, 0, 90, 180]
+        limits: [[-1, 0, 0, 0.5]]
+      leg:
+        joints: [left_hip, left_knee, left_ankle]
+        bend: [0, 0, -1]
+        bend_deg: [0, 45, 90, 130]
+        bend_range_deg: [0, 150]
+        twist_deg: [-30, 0, 30]
+        limits: [[-1, 0, 0, 0.45], [0, 0, -1, 0.6], [0, 1, 0, 0.6]]
 # A standing person's points lie within 2-3 median radii of the median point, a floor around the
 # feet within 3-4; support planes: 1 cm slab, at least 1% of the points, the rest at least 25 cm above.
 cleaning:

@@ -99,6 +99,45 @@ keys:
       max_rotation_step: {type: number, min: 0, required: true, doc: largest joint rotation change (rad) of one step; longer steps are scaled down}
       tolerance: {type: number, min: 0, required: true, doc: stop a stage when the energy falls by less than this fraction}
       blas_threads: {type: int, min: 1, required: true, doc: BLAS threads during a fit (small matrices; frames run in parallel processes)}
+      pose_search:
+        type: dict
+        required: true
+        doc: cold-start pose search (toolkit.fit.pose_search), used when no previous fit and no given joints initialise a frame
+        keys:
+          points: {type: int, min: 10, required: true, doc: body surface points scored (about; every k-th model vertex)}
+          scan_points: {type: int, min: 10, required: true, doc: random scan points whose coverage by the body parts is scored}
+          grid_cell_m: {type: number, min: 0, required: true, doc: cell of the voxel grid of distances to the scan that scores body points}
+          sigma_m: {type: number, min: 0, required: true, doc: scale of the robust distance cost d^2 / (d^2 + sigma^2)}
+          coverage_weight: {type: number, min: 0, required: true, doc: weight of the scan-coverage term against the body-on-scan term}
+          explained_m: {type: number, min: 0, required: true, doc: scan points this close to the parts a stage holds fixed are not re-scored}
+          coverage_share: {type: number, min: 0, required: true, doc: share of a stage's hypotheses (best body-on-scan term first) also scored for coverage}
+          yaw_steps: {type: int, min: 1, required: true, doc: facing directions tried for the root}
+          pitch_deg: {type: list, items: {type: number}, required: true, doc: forward tilts of the root tried}
+          drop_m: {type: list, items: {type: number}, required: true, doc: pelvis heights tried, below that of the upright body standing on the scan's floor}
+          icp_steps: {type: int, min: 0, required: true, doc: rigid translation steps of every root hypothesis onto the scan}
+          icp_reach_m: {type: number, min: 0, required: true, doc: half the largest correspondence distance of those steps}
+          roots: {type: int, min: 1, required: true, doc: distinct root hypotheses searched further}
+          spine_pitch_deg: {type: list, items: {type: number}, required: true, doc: forward bends of spine1-3 tried (in all)}
+          spine_roll_deg: {type: list, items: {type: number}, required: true, doc: sideways bends of spine1-3 tried}
+          spine_yaw_deg: {type: list, items: {type: number}, required: true, doc: twists of spine1-3 tried}
+          directions: {type: int, min: 4, required: true, doc: upper-bone directions on the sphere (before the joint limits)}
+          refine_deg: {type: number, min: 0, required: true, doc: first step of the local refinement of a limb (halved every round)}
+          refine_rounds: {type: int, min: 0, required: true, doc: local refinement rounds of a limb}
+          passes: {type: int, min: 1, required: true, doc: passes over the spine and limbs (later passes refine locally)}
+          candidates: {type: int, min: 1, required: true, doc: best hypotheses handed to the LM fit, which keeps the lowest energy}
+          limbs:
+            type: map
+            required: true
+            doc: two-bone limbs searched, given for the left side (the right mirrored)
+            values:
+              type: dict
+              keys:
+                joints: {type: list, items: {type: str}, required: true, doc: root, middle and end joint}
+                bend: {type: list, items: {type: number}, required: true, doc: direction the end moves when the middle joint bends (rest pose axes)}
+                bend_deg: {type: list, items: {type: number}, required: true, doc: middle-joint bends of the coarse grid (0 = straight)}
+                bend_range_deg: {type: list, items: {type: number}, required: true, doc: "joint limits of the bend (min, max); never negative: no elbow or knee bends backwards"}
+                twist_deg: {type: list, items: {type: number}, required: true, doc: turns of the hinge about the upper bone in the coarse grid}
+                limits: {type: list, items: {type: list, items: {type: number}}, required: true, doc: "joint limits of the upper bone direction u: half-spaces (ax, ay, az, c) meaning u . a <= c"}
   cleaning:
     type: dict
     required: true

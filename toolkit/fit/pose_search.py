@@ -1,0 +1,406 @@
+"""Cold-start pose search: the pose of a person in any pose from scan points alone (no faces, normals
+or colours needed), as a few scored candidate states for the LM fit.
+
+The body is reduced to rigid parts (every model vertex moves with the joint of its largest skinning
+weight): a few hundred surface points and one capsule per part. A pose hypothesis is scored by
+
+    E = mean over body points of rho(distance to the scan)                      (the body lies on the scan)
+      + coverage_weight * mean over scan points of rho(distance to the capsules)  (the scan is explained)
+
+with rho(d) = d^2 / (d^2 + sigma^2). The search is coarse to fine over the kinematic tree, every stage
+scoring all its candidates in one batched evaluation:
+
+1. root: facing (yaw_steps about the vertical) x forward tilt (pitch_deg) x pelvis height (drop_m),
+   each translated onto the scan by a few rigid ICP steps on the pelvis and lower spine; the best
+   `roots` distinct ones go on;
+2. spine: a bend of spine1-3 (pitch x roll x yaw grids);
+3. each leg and each arm: the upper bone's direction (a Fibonacci sphere in the parent's frame,
+   inside the limb's joint limits) x the middle joint's bend (elbows and knees bend one way only) x
+   the hinge's twist, then local refinement of the best few;
+4. the limbs again (`passes`), each against the others' found poses.
+
+Only the parts a stage moves are re-scored; the coverage of the scan by the parts held fixed is
+computed once per stage. Settings: the data spec's `solver.pose_search`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from toolkit.body.limbs import Limb, limb_rotations, make_limb, rotation_about, twisted_hinges, unit
+from toolkit.body.model import BodyModel
+from toolkit.fit.terms import BodyState
+
+REFINE_SEEDS = 5
+CORE = ("pelvis", "spine1", "spine2")
+SPINE = ("spine1", "spine2", "spine3")
+
+
+@dataclass
+class PartBody:
+    """A body as rigid parts, rest pose: joints (J, 3), parents (J,), points (M, 3) with their part (M,),
+    capsules a, b (J, 3) and radius (J,) (radius 0 = a part too small for one), limbs, joint names."""
+
+    joints: np.ndarray
+    parents: np.ndarray
+    points: np.ndarray
+    part: np.ndarray
+    cap_a: np.ndarray
+    cap_b: np.ndarray
+    radius: np.ndarray
+    limbs: list
+    names: list
+    floor_height: float
+
+    def parts(self, names) -> np.ndarray:
+        """(J,) bool of the joints named (a missing name is ignored)."""
+        return np.isin(np.arange(len(self.names)), [self.names.index(n) for n in names if n in self.names])
+
+    def subtree(self, joint: int) -> np.ndarray:
+        """(J,) bool of a joint and its descendants."""
+        out = np.zeros(len(self.parents), dtype=bool)
+        out[joint] = True
+        for j in range(joint + 1, len(self.parents)):
+            out[j] = out[self.parents[j]]
+        return out
+
+
+def _mirror_name(name: str) -> str:
+    return name.replace("left_", "right_") if name.startswith("left_") else name
+
+
+def part_body(model: BodyModel, beta: np.ndarray, s: dict) -> PartBody:
+    """The rigid-part body of a model with shape beta (B,) for settings s (the spec's pose_search)."""
+    V, Jr = model.rest_shape(beta), model.rest_joints(beta)
+    part = np.argmax(model.weights, axis=1)
+    step = max(1, model.n_vertices // int(s["points"]))
+    pick = np.arange(0, model.n_vertices, step)
+    nj = model.n_joints
+    cap_a, cap_b, radius = np.repeat(Jr[:, None], 2, axis=1)[:, 0].copy(), Jr.copy(), np.zeros(nj)
+    for j in range(nj):
+        P = V[part == j]
+        if len(P) < 8:
+            continue
+        c = P.mean(0)
+        axis = np.linalg.svd(P - c, full_matrices=False)[2][0]
+        t = (P - c) @ axis
+        lo, hi = np.percentile(t, [8, 92])
+        cap_a[j], cap_b[j] = c + lo * axis, c + hi * axis
+        perp = np.linalg.norm((P - c) - np.outer(t, axis), axis=1)
+        radius[j] = np.percentile(perp, 60)
+    names = list(model.joint_names)
+    limbs = []
+    for kind, spec in s["limbs"].items():
+        for side in ("left", "right"):
+            chain = tuple(spec["joints"]) if side == "left" else tuple(_mirror_name(n) for n in spec["joints"])
+            if all(n in names for n in chain):
+                bend = np.asarray(spec["bend"], dtype=np.float64)
+                limbs.append((kind, side, make_limb(f"{side}_{kind}", names, model.parents, Jr, chain, bend)))
+    return PartBody(joints=Jr, parents=np.asarray(model.parents), points=V[pick], part=part[pick], cap_a=cap_a,
+                    cap_b=cap_b, radius=radius, limbs=limbs, names=names, floor_height=float(Jr[0, 1] - V[:, 1].min()))
+
+
+def forward_kinematics(body: PartBody, R: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (K, J, 3, 3) and joint positions (K, J, 3) of local rotations R (K, J, 3, 3) and
+    translations trans (K, 3) (the root joint moves by trans, as in pose_body)."""
+    K, nj = R.shape[:2]
+    Rw, pos = np.empty_like(R), np.empty((K, nj, 3))
+    Rw[:, 0], pos[:, 0] = R[:, 0], body.joints[0] + trans
+    for j in range(1, nj):
+        p = body.parents[j]
+        Rw[:, j] = Rw[:, p] @ R[:, j]
+        pos[:, j] = pos[:, p] + Rw[:, p] @ (body.joints[j] - body.joints[p])
+    return Rw, pos
+
+
+def _place(body: PartBody, Rw: np.ndarray, pos: np.ndarray, X: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """Rest points X (M, 3) of parts owner (M,) moved rigidly with their parts: (K, M, 3)."""
+    return np.einsum("kmab,mb->kma", Rw[:, owner], X - body.joints[owner]) + pos[:, owner]
+
+
+def _rho(d: np.ndarray, sigma: float) -> np.ndarray:
+    d2 = d * d
+    return d2 / (d2 + sigma * sigma)
+
+
+def _capsule_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Distance (K, Q) from points q (Q, 3) to the nearest of the capsules a, b (K, C, 3), radius (C,),
+    zero inside (matrix products per capsule, no (K, Q, C, 3) temporaries)."""
+    qq = np.einsum("qd,qd->q", q, q)
+    best = np.full((a.shape[0], len(q)), np.inf)
+    for c in range(a.shape[1]):
+        ac, ab = a[:, c], b[:, c] - a[:, c]
+        L = np.maximum(np.einsum("kd,kd->k", ab, ab), 1e-12)[:, None]
+        qa = q @ ac.T
+        q_ab = (q @ ab.T).T - np.einsum("kd,kd->k", ac, ab)[:, None]
+        t = np.clip(q_ab / L, 0.0, 1.0)
+        d2 = qq[None] - 2 * qa.T + np.einsum("kd,kd->k", ac, ac)[:, None] - 2 * t * q_ab + t * t * L
+        np.minimum(best, np.sqrt(np.maximum(d2, 0.0)) - r[c], out=best)
+    return np.maximum(best, 0.0)
+
+
+class DistanceGrid:
+    """Distance (m) from any point to the nearest scan point, looked up in a voxel grid (Euclidean
+    distance transform of the occupied cells, cell metres; about cell off): build once per scan."""
+
+    def __init__(self, points: np.ndarray, cell: float, pad: float):
+        from scipy.ndimage import distance_transform_edt
+
+        self.cell = cell
+        self.origin = points.min(0) - pad
+        self.dims = np.ceil((points.max(0) + pad - self.origin) / cell).astype(np.int64) + 1
+        occupied = np.zeros(self.dims, dtype=bool)
+        idx = np.floor((points - self.origin) / cell).astype(np.int64)
+        occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        self.far = float(pad)
+        self.grid = (distance_transform_edt(~occupied) * cell).astype(np.float32)
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """(...) distances of points x (..., 3); points outside the grid are `far`."""
+        idx = np.floor((x - self.origin) / self.cell).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self.dims), axis=-1)
+        idx = np.where(inside[..., None], idx, 0)
+        return np.where(inside, self.grid[idx[..., 0], idx[..., 1], idx[..., 2]], self.far)
+
+
+class _Scorer:
+    """Energies of pose hypotheses against one scan: index (PointIndex of the scan), q (Q, 3) coverage
+    points, settings s."""
+
+    def __init__(self, body: PartBody, index, grid: DistanceGrid, q: np.ndarray, s: dict):
+        self.body, self.index, self.grid, self.q, self.s = body, index, grid, q, s
+        self.sigma = float(s["sigma_m"])
+        self.caps = body.radius > 0
+
+    def forward(self, Rw, pos, moving: np.ndarray) -> np.ndarray:
+        """(K,) sum over the body points of the moving parts of rho(distance to the scan), / all points."""
+        sel = moving[self.body.part]
+        x = _place(self.body, Rw, pos, self.body.points[sel], self.body.part[sel])
+        return _rho(self.grid.distance(x), self.sigma).sum(1) / len(self.body.points)
+
+    def capsule_distance(self, Rw, pos, parts: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(K, Q) distance from q (Q, 3) to the capsules of parts (J,) bool (inf without any)."""
+        sel = np.flatnonzero(parts & self.caps)
+        if sel.size == 0 or len(q) == 0:
+            return np.full((Rw.shape[0], len(q)), np.inf)
+        b = self.body
+        a = np.einsum("kcab,cb->kca", Rw[:, sel], b.cap_a[sel] - b.joints[sel]) + pos[:, sel]
+        e = np.einsum("kcab,cb->kca", Rw[:, sel], b.cap_b[sel] - b.joints[sel]) + pos[:, sel]
+        return _capsule_distance(q, a, e, b.radius[sel])
+
+    def coverage(self, d: np.ndarray) -> np.ndarray:
+        """(K,) weighted mean over the coverage points of rho(d (K, Q'))."""
+        return float(self.s["coverage_weight"]) * _rho(d, self.sigma).sum(1) / len(self.q)
+
+    def stage(self, R: np.ndarray, trans: np.ndarray, moving: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+        """(K,) energies of hypotheses R (K, J, 3, 3), trans (K, 3) that differ only in the parts `moving`
+        (J,) bool, the parts `fixed` (J,) bool held as in R[0] (the rest of the body is left out). Only the
+        coverage_share of the hypotheses with the best body-on-scan term get the coverage term; the
+        others get inf."""
+        Rw, pos = forward_kinematics(self.body, R, trans)
+        e = self.forward(Rw, pos, moving)
+        d_fixed = self.capsule_distance(Rw[:1], pos[:1], fixed, self.q)[0]
+        open_q = d_fixed > float(self.s["explained_m"])
+        best = np.argsort(e)[: max(1, int(np.ceil(float(self.s["coverage_share"]) * len(e))))]
+        d = np.minimum(d_fixed[open_q][None], self.capsule_distance(Rw[best], pos[best], moving, self.q[open_q]))
+        out = np.full(len(e), np.inf)
+        out[best] = e[best] + self.coverage(d)
+        return out
+
+    def total(self, R: np.ndarray, trans: np.ndarray) -> np.ndarray:
+        """(K,) energies of whole-body hypotheses."""
+        Rw, pos = forward_kinematics(self.body, R, trans)
+        every = np.ones(len(self.body.names), dtype=bool)
+        return self.forward(Rw, pos, every) + self.coverage(self.capsule_distance(Rw, pos, every, self.q))
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    phi = np.pi * (1 + 5 ** 0.5) * i
+    r = np.sqrt(1 - z * z)
+    return np.column_stack([r * np.cos(phi), z, r * np.sin(phi)])
+
+
+def _within_limits(u: np.ndarray, limits: list, side: str) -> np.ndarray:
+    """(K,) bool: directions u (K, 3) inside the half-spaces [ax, ay, az, c] (u . a <= c, given for the
+    left side; mirrored for the right)."""
+    ok = np.ones(len(u), dtype=bool)
+    for ax, ay, az, c in limits:
+        a = np.array([ax if side == "left" else -ax, ay, az])
+        ok &= u @ a <= c
+    return ok
+
+
+def _root_stage(sc: _Scorer, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Root hypotheses: local rotations (R, J, 3, 3) all rest but the root, and translations (R, 3)."""
+    s, body = sc.s, sc.body
+    yaw = np.arange(int(s["yaw_steps"])) * 2 * np.pi / int(s["yaw_steps"])
+    pitch = np.deg2rad(np.asarray(s["pitch_deg"], dtype=np.float64))
+    drop = np.asarray(s["drop_m"], dtype=np.float64)
+    Y, P, D = (g.ravel() for g in np.meshgrid(yaw, pitch, drop, indexing="ij"))
+    R0 = rotation_about([0.0, 1.0, 0.0], Y) @ rotation_about([1.0, 0.0, 0.0], P)
+    floor = np.percentile(points[:, 1], 1.0)
+    centre = np.median(points, axis=0)
+    pelvis = np.column_stack([np.full(len(Y), centre[0]), floor + body.floor_height - D, np.full(len(Y), centre[2])])
+    trans = pelvis - body.joints[0]
+    K, nj = len(Y), len(body.names)
+    R = np.tile(np.eye(3), (K, nj, 1, 1))
+    R[:, 0] = R0
+    core = body.parts(CORE)
+    sel = core[body.part]
+    for _ in range(int(s["icp_steps"])):
+        Rw, pos = forward_kinematics(body, R, trans)
+        x = _place(body, Rw, pos, body.points[sel], body.part[sel])
+        d, idx = sc.index.nearest(x.reshape(-1, 3))
+        w = (d < 2 * float(s["icp_reach_m"])).reshape(x.shape[:2])
+        delta = (sc.index.points[idx].reshape(x.shape) - x) * w[..., None]
+        trans = trans + delta.sum(1) / np.maximum(w.sum(1), 1)[:, None]
+    Rw, pos = forward_kinematics(body, R, trans)
+    e = sc.forward(Rw, pos, core)
+    keep = _distinct(e, Y, trans, int(s["roots"]))
+    return R[keep], trans[keep]
+
+
+def _distinct(e: np.ndarray, yaw: np.ndarray, trans: np.ndarray, n: int) -> np.ndarray:
+    """Indices of the n lowest energies e (K,) among hypotheses at least 45 degrees of yaw or 0.1 m apart."""
+    out = []
+    for k in np.argsort(e):
+        close = [abs(np.angle(np.exp(1j * (yaw[k] - yaw[i])))) < np.pi / 4 and
+                 np.linalg.norm(trans[k] - trans[i]) < 0.1 for i in out]
+        if not any(close):
+            out.append(k)
+        if len(out) == n:
+            break
+    return np.array(out)
+
+
+def _spine_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """The best spine bend of one hypothesis R (J, 3, 3), trans (3,): its local rotations (J, 3, 3)."""
+    s, body = sc.s, sc.body
+    grids = [np.deg2rad(np.asarray(s[k], dtype=np.float64)) for k in ("spine_pitch_deg", "spine_roll_deg", "spine_yaw_deg")]
+    P, Ro, Yw = (g.ravel() for g in np.meshgrid(*grids, indexing="ij"))
+    bend = (Rotation.from_rotvec(np.column_stack([np.zeros_like(Yw), Yw, np.zeros_like(Yw)]))
+            * Rotation.from_rotvec(np.column_stack([P, np.zeros_like(P), -Ro])))
+    third = Rotation.from_rotvec(bend.as_rotvec() / 3).as_matrix()
+    cand = np.repeat(R[None], len(P), axis=0)
+    for name in SPINE:
+        if name in body.names:
+            cand[:, body.names.index(name)] = third
+    limbs = np.zeros(len(body.names), dtype=bool)
+    for _, _, limb in body.limbs:
+        limbs |= body.subtree(limb.root)
+    spine = body.subtree(body.names.index(SPINE[0])) & ~limbs
+    e = sc.stage(cand, np.repeat(trans[None], len(P), 0), spine, ~spine & ~limbs & ~body.subtree(body.names.index(SPINE[0])))
+    return cand[int(np.argmin(e))]
+
+
+def _limb_candidates(limb: Limb, u: np.ndarray, bend: np.ndarray, twist: np.ndarray, h_ref: np.ndarray | None):
+    """All (u, bend, twist) combinations: directions u (U, 3), hinges (N, 3) turned by twist about u from
+    h_ref (U, 3) (None: the rest hinge carried along), bends (N,)."""
+    U, B, T = (g.ravel() for g in np.meshgrid(np.arange(len(u)), np.arange(len(bend)), np.arange(len(twist)),
+                                               indexing="ij"))
+    once = (bend[B] > 0) | (T == 0)  # a straight limb needs no twist
+    U, B, T = U[once], B[once], T[once]
+    uu = u[U]
+    if h_ref is None:
+        h = twisted_hinges(limb, uu, twist[T])
+    else:
+        base = unit(h_ref[U] - np.einsum("ka,ka->k", h_ref[U], uu)[:, None] * uu)
+        h = np.einsum("kab,kb->ka", rotation_about(uu, twist[T]), base)
+    return uu, h, bend[B]
+
+
+def _limb_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray, kind: str, side: str, limb: Limb,
+                fine_only: bool) -> np.ndarray:
+    """The best pose of one limb of hypothesis R (J, 3, 3), trans (3,): a coarse grid (unless fine_only)
+    then local refinement; returns the hypothesis' local rotations (J, 3, 3) with the limb posed."""
+    s, body = sc.s, sc.body
+    ls = s["limbs"][kind]
+    moving = body.subtree(limb.root)
+    fixed = ~moving
+    lo, hi = np.deg2rad(ls["bend_range_deg"])
+
+    def score(u, h, phi):
+        Rr, Rm = limb_rotations(limb, u, h, phi)
+        cand = np.repeat(R[None], len(u), axis=0)
+        cand[:, limb.root], cand[:, limb.mid] = Rr, Rm
+        return cand, sc.stage(cand, np.repeat(trans[None], len(u), 0), moving, fixed)
+
+    if fine_only:
+        u0 = R[limb.root] @ limb.u0
+        seeds = (u0[None], (R[limb.root] @ limb.h0)[None], np.array([_bend_of(R, limb)]))
+    else:
+        dirs = _fibonacci_sphere(int(s["directions"]))
+        dirs = dirs[_within_limits(dirs, ls["limits"], side)]
+        u, h, phi = _limb_candidates(limb, dirs, np.deg2rad(ls["bend_deg"]), np.deg2rad(ls["twist_deg"]), None)
+        _, e = score(u, h, phi)
+        top = np.argsort(e)[:REFINE_SEEDS]
+        seeds = (u[top], h[top], phi[top])
+    step = np.deg2rad(float(s["refine_deg"]))
+    for _ in range(int(s["refine_rounds"])):
+        u, h, phi = _neighbours(*seeds, step, side, ls["limits"])
+        phi = np.clip(phi, lo, hi)
+        cand, e = score(u, h, phi)
+        top = np.argsort(e)[:REFINE_SEEDS]
+        seeds = (u[top], h[top], phi[top])
+        step /= 2
+    return cand[top[0]]
+
+
+def _bend_of(R: np.ndarray, limb: Limb) -> float:
+    """The middle joint's bend (rad) in local rotations R (J, 3, 3)."""
+    f = R[limb.mid] @ rotation_about(limb.h0, limb.phi0)[0] @ limb.u0
+    return float(np.arctan2(np.cross(limb.u0, f) @ limb.h0, limb.u0 @ f))
+
+
+def _neighbours(u, h, phi, step: float, side: str, limits: list):
+    """Each seed (u (S, 3), h (S, 3), phi (S,)) and its neighbours: u tilted by step four ways, the bend
+    changed by +-step, the hinge turned by +-2 step; directions outside the limits dropped."""
+    p1 = unit(np.cross(u, h))
+    tilt = [u] + [unit(u + np.tan(step) * sgn * v) for v in (h, p1) for sgn in (1, -1)]
+    U = np.concatenate(tilt)
+    H = np.tile(h, (len(tilt), 1))
+    PH = np.tile(phi, len(tilt))
+    ok = _within_limits(U, limits, side)
+    ok[: len(u)] = True
+    U, H, PH = U[ok], H[ok], PH[ok]
+    n = len(U)
+    twist = np.repeat(np.array([0.0, 2 * step, -2 * step]), n)
+    U3, H3 = np.tile(U, (3, 1)), unit(np.tile(H, (3, 1)))
+    H3 = unit(H3 - np.einsum("ka,ka->k", H3, U3)[:, None] * U3)
+    H3 = np.einsum("kab,kb->ka", rotation_about(U3, twist), H3)
+    PH3 = np.tile(PH, 3)
+    U9, H9 = np.tile(U3, (3, 1)), np.tile(H3, (3, 1))
+    return U9, H9, np.concatenate([PH3, PH3 + step, PH3 - step])
+
+
+def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, index=None) -> list[BodyState]:
+    """Cold-start candidates for scan points (P, 3) (metres, Y up, outliers removed), the model with
+    shape beta (B,), settings s (the spec's `solver.pose_search`): the `candidates` best BodyStates
+    (pose (J, 3), trans (3,), beta, D = 0), lowest energy first. index: a PointIndex of the points."""
+    from toolkit.geometry import PointIndex
+
+    index = PointIndex(points) if index is None else index
+    rng = np.random.default_rng(0)
+    q = points[rng.choice(len(points), min(len(points), int(s["scan_points"])), replace=False)]
+    body = part_body(model, beta, s)
+    sc = _Scorer(body, index, DistanceGrid(points, float(s["grid_cell_m"]), 0.3), q, s)
+    roots, trans = _root_stage(sc, points)
+    found = []
+    for R, t in zip(roots, trans):
+        R = R.copy()
+        for p in range(int(s["passes"])):
+            R = _spine_stage(sc, R, t)
+            for kind, side, limb in body.limbs:
+                R = _limb_stage(sc, R, t, kind, side, limb, fine_only=p > 0)
+        found.append(R)
+    found = np.stack(found)
+    e = sc.total(found, trans)
+    order = np.argsort(e)[: int(s["candidates"])]
+    pose = Rotation.from_matrix(found[order].reshape(-1, 3, 3)).as_rotvec().reshape(len(order), -1, 3)
+    return [BodyState(p, t.copy(), np.asarray(beta, dtype=np.float64).copy(), np.zeros((model.n_vertices, 3)))
+            for p, t in zip(pose, trans[order])]
