@@ -69,19 +69,22 @@ solver:
     scan_points: 1000
     grid_cell_m: 0.02
     sigma_m: 0.03
-    coverage_weight: 1.0
+    sigma_coarse_m: 0.08
+    coverage_weight: 3.0
     explained_m: 0.02
     coverage_share: 0.25
     yaw_steps: 12
     pitch_deg: [0, 45, 80]
     drop_m: [0, 0.25, 0.5]
-    icp_steps: 4
+    tilt_shift_m: 0.25
+    icp_steps: 6
     icp_reach_m: 0.1
     roots: 4
     spine_pitch_deg: [-20, 0, 25, 50, 75]
     spine_roll_deg: [-30, 0, 30]
     spine_yaw_deg: [-60, -30, 0, 30, 60]
     directions: 64
+    upper_seeds: 8
     refine_deg: 12
     refine_rounds: 2
     passes: 2
@@ -90,14 +93,14 @@ solver:
       arm:
         joints: [left_shoulder, left_elbow, left_wrist]
         bend: [0, 0, 1]
-        bend_deg: [0, 50, 100, 140]
+        bend_deg: [0, 30, 60, 90, 120, 150]
         bend_range_deg: [0, 150]
-        twist_deg: [-90, 0, 90, 180]
+        twist_deg: [-120, -60, 0, 60, 120, 180]
         limits: [[-1, 0, 0, 0.5]]
       leg:
         joints: [left_hip, left_knee, left_ankle]
         bend: [0, 0, -1]
-        bend_deg: [0, 45, 90, 130]
+        bend_deg: [0, 30, 60, 90, 120, 150]
         bend_range_deg: [0, 150]
         twist_deg: [-30, 0, 30]
         limits: [[-1, 0, 0, 0.45], [0, 0, -1, 0.6], [0, 1, 0, 0.6]]

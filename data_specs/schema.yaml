@@ -108,12 +108,14 @@ keys:
           scan_points: {type: int, min: 10, required: true, doc: random scan points whose coverage by the body parts is scored}
           grid_cell_m: {type: number, min: 0, required: true, doc: cell of the voxel grid of distances to the scan that scores body points}
           sigma_m: {type: number, min: 0, required: true, doc: scale of the robust distance cost d^2 / (d^2 + sigma^2)}
+          sigma_coarse_m: {type: number, min: 0, required: true, doc: the same scale for the coarse grids (wider, as their candidates are far from exact fits)}
           coverage_weight: {type: number, min: 0, required: true, doc: weight of the scan-coverage term against the body-on-scan term}
           explained_m: {type: number, min: 0, required: true, doc: scan points this close to the parts a stage holds fixed are not re-scored}
           coverage_share: {type: number, min: 0, required: true, doc: share of a stage's hypotheses (best body-on-scan term first) also scored for coverage}
           yaw_steps: {type: int, min: 1, required: true, doc: facing directions tried for the root}
           pitch_deg: {type: list, items: {type: number}, required: true, doc: forward tilts of the root tried}
           drop_m: {type: list, items: {type: number}, required: true, doc: pelvis heights tried, below that of the upright body standing on the scan's floor}
+          tilt_shift_m: {type: number, required: true, doc: a root tilted forward by p starts this many metres x sin(p) behind the scan's median point}
           icp_steps: {type: int, min: 0, required: true, doc: rigid translation steps of every root hypothesis onto the scan}
           icp_reach_m: {type: number, min: 0, required: true, doc: half the largest correspondence distance of those steps}
           roots: {type: int, min: 1, required: true, doc: distinct root hypotheses searched further}
@@ -121,6 +123,7 @@ keys:
           spine_roll_deg: {type: list, items: {type: number}, required: true, doc: sideways bends of spine1-3 tried}
           spine_yaw_deg: {type: list, items: {type: number}, required: true, doc: twists of spine1-3 tried}
           directions: {type: int, min: 4, required: true, doc: upper-bone directions on the sphere (before the joint limits)}
+          upper_seeds: {type: int, min: 1, required: true, doc: best upper-bone directions (scored alone) whose bend and twist grid is searched}
           refine_deg: {type: number, min: 0, required: true, doc: first step of the local refinement of a limb (halved every round)}
           refine_rounds: {type: int, min: 0, required: true, doc: local refinement rounds of a limb}
           passes: {type: int, min: 1, required: true, doc: passes over the spine and limbs (later passes refine locally)}

@@ -11,13 +11,14 @@ with rho(d) = d^2 / (d^2 + sigma^2). The search is coarse to fine over the kinem
 scoring all its candidates in one batched evaluation:
 
 1. root: facing (yaw_steps about the vertical) x forward tilt (pitch_deg) x pelvis height (drop_m),
-   each translated onto the scan by a few rigid ICP steps on the pelvis and lower spine; the best
-   `roots` distinct ones go on;
-2. spine: a bend of spine1-3 (pitch x roll x yaw grids);
-3. each leg and each arm: the upper bone's direction (a Fibonacci sphere in the parent's frame,
-   inside the limb's joint limits) x the middle joint's bend (elbows and knees bend one way only) x
-   the hinge's twist, then local refinement of the best few;
-4. the limbs again (`passes`), each against the others' found poses.
+   each fitted rigidly onto the scan by ICP on the pelvis and lower spine; the best `roots` distinct
+   ones and their front/back flips go on;
+2. spine: a bend of spine1-3 (pitch x roll x yaw grids), then the legs (the limbs on the root); the
+   best `roots` hypotheses go on;
+3. each arm (the other limbs); a limb search is the upper bone's direction alone (a Fibonacci sphere
+   in the parent's frame, inside the limb's joint limits), then the middle joint's bend (elbows and
+   knees bend one way only) x the hinge's twist below the best directions, then local refinement;
+4. the spine and limbs again (`passes`), each refined against the others' found poses.
 
 Only the parts a stage moves are re-scored; the coverage of the scan by the parts held fixed is
 computed once per stage. Settings: the data spec's `solver.pose_search`.
@@ -35,7 +36,8 @@ from toolkit.body.model import BodyModel
 from toolkit.fit.terms import BodyState
 
 REFINE_SEEDS = 5
-CORE = ("pelvis", "spine1", "spine2")
+DIVERSE_DEG = 20.0
+CORE = ("pelvis", "spine1")
 SPINE = ("spine1", "spine2", "spine3")
 
 
@@ -175,11 +177,11 @@ class _Scorer:
         self.sigma = float(s["sigma_m"])
         self.caps = body.radius > 0
 
-    def forward(self, Rw, pos, moving: np.ndarray) -> np.ndarray:
+    def forward(self, Rw, pos, moving: np.ndarray, sigma: float) -> np.ndarray:
         """(K,) sum over the body points of the moving parts of rho(distance to the scan), / all points."""
         sel = moving[self.body.part]
         x = _place(self.body, Rw, pos, self.body.points[sel], self.body.part[sel])
-        return _rho(self.grid.distance(x), self.sigma).sum(1) / len(self.body.points)
+        return _rho(self.grid.distance(x), sigma).sum(1) / len(self.body.points)
 
     def capsule_distance(self, Rw, pos, parts: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(K, Q) distance from q (Q, 3) to the capsules of parts (J,) bool (inf without any)."""
@@ -191,30 +193,34 @@ class _Scorer:
         e = np.einsum("kcab,cb->kca", Rw[:, sel], b.cap_b[sel] - b.joints[sel]) + pos[:, sel]
         return _capsule_distance(q, a, e, b.radius[sel])
 
-    def coverage(self, d: np.ndarray) -> np.ndarray:
+    def coverage(self, d: np.ndarray, sigma: float) -> np.ndarray:
         """(K,) weighted mean over the coverage points of rho(d (K, Q'))."""
-        return float(self.s["coverage_weight"]) * _rho(d, self.sigma).sum(1) / len(self.q)
+        return float(self.s["coverage_weight"]) * _rho(d, sigma).sum(1) / len(self.q)
 
-    def stage(self, R: np.ndarray, trans: np.ndarray, moving: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+    def stage(self, R: np.ndarray, trans: np.ndarray, moving: np.ndarray, fixed: np.ndarray,
+              coarse: bool = False) -> np.ndarray:
         """(K,) energies of hypotheses R (K, J, 3, 3), trans (K, 3) that differ only in the parts `moving`
         (J,) bool, the parts `fixed` (J,) bool held as in R[0] (the rest of the body is left out). Only the
         coverage_share of the hypotheses with the best body-on-scan term get the coverage term; the
-        others get inf."""
+        others get inf. coarse: with the wider scale sigma_coarse_m (a coarse grid's candidates are far
+        from any exact fit)."""
+        sigma = float(self.s["sigma_coarse_m" if coarse else "sigma_m"])
         Rw, pos = forward_kinematics(self.body, R, trans)
-        e = self.forward(Rw, pos, moving)
+        e = self.forward(Rw, pos, moving, sigma)
         d_fixed = self.capsule_distance(Rw[:1], pos[:1], fixed, self.q)[0]
         open_q = d_fixed > float(self.s["explained_m"])
         best = np.argsort(e)[: max(1, int(np.ceil(float(self.s["coverage_share"]) * len(e))))]
         d = np.minimum(d_fixed[open_q][None], self.capsule_distance(Rw[best], pos[best], moving, self.q[open_q]))
         out = np.full(len(e), np.inf)
-        out[best] = e[best] + self.coverage(d)
+        out[best] = e[best] + self.coverage(d, sigma)
         return out
 
     def total(self, R: np.ndarray, trans: np.ndarray) -> np.ndarray:
         """(K,) energies of whole-body hypotheses."""
         Rw, pos = forward_kinematics(self.body, R, trans)
         every = np.ones(len(self.body.names), dtype=bool)
-        return self.forward(Rw, pos, every) + self.coverage(self.capsule_distance(Rw, pos, every, self.q))
+        return (self.forward(Rw, pos, every, self.sigma)
+                + self.coverage(self.capsule_distance(Rw, pos, every, self.q), self.sigma))
 
 
 def _fibonacci_sphere(n: int) -> np.ndarray:
@@ -236,7 +242,8 @@ def _within_limits(u: np.ndarray, limits: list, side: str) -> np.ndarray:
 
 
 def _root_stage(sc: _Scorer, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Root hypotheses: local rotations (R, J, 3, 3) all rest but the root, and translations (R, 3)."""
+    """Root hypotheses: local rotations (R, J, 3, 3) all rest but the root, and translations (R, 3). Every
+    grid start (facing x tilt x pelvis height) is fitted rigidly to the scan by ICP on the core parts."""
     s, body = sc.s, sc.body
     yaw = np.arange(int(s["yaw_steps"])) * 2 * np.pi / int(s["yaw_steps"])
     pitch = np.deg2rad(np.asarray(s["pitch_deg"], dtype=np.float64))
@@ -245,23 +252,35 @@ def _root_stage(sc: _Scorer, points: np.ndarray) -> tuple[np.ndarray, np.ndarray
     R0 = rotation_about([0.0, 1.0, 0.0], Y) @ rotation_about([1.0, 0.0, 0.0], P)
     floor = np.percentile(points[:, 1], 1.0)
     centre = np.median(points, axis=0)
+    j0 = body.joints[0]
     pelvis = np.column_stack([np.full(len(Y), centre[0]), floor + body.floor_height - D, np.full(len(Y), centre[2])])
-    trans = pelvis - body.joints[0]
+    back = float(s["tilt_shift_m"]) * np.sin(P)  # a person bent forward has the pelvis behind the median point
+    pelvis -= back[:, None] * np.column_stack([np.sin(Y), np.zeros_like(Y), np.cos(Y)])
+    core = body.parts(CORE)
+    X = body.points[core[body.part]] - j0
+    reach = 2 * float(s["icp_reach_m"]) * 0.5 ** np.linspace(0, 1, max(int(s["icp_steps"]), 1))
+    for r in reach[: int(s["icp_steps"])]:
+        x = np.einsum("kab,mb->kma", R0, X) + pelvis[:, None]
+        d, idx = sc.index.nearest(x.reshape(-1, 3))
+        y = sc.index.points[idx].reshape(x.shape)
+        w = (d.reshape(x.shape[:2]) < r).astype(np.float64)[..., None]
+        n = np.maximum(w.sum(1), 1.0)
+        cx, cy = (w * x).sum(1) / n, (w * y).sum(1) / n
+        H = np.einsum("kma,kmb->kba", w * (x - cx[:, None]), y - cy[:, None])
+        U, _, Vt = np.linalg.svd(H)
+        fix = np.ones((len(Y), 3))
+        fix[:, 2] = np.sign(np.linalg.det(U @ Vt))
+        Rd = np.einsum("kab,kb,kbc->kac", U, fix, Vt)
+        R0 = Rd @ R0
+        pelvis = np.einsum("kab,kb->ka", Rd, pelvis - cx) + cy
     K, nj = len(Y), len(body.names)
     R = np.tile(np.eye(3), (K, nj, 1, 1))
     R[:, 0] = R0
-    core = body.parts(CORE)
-    sel = core[body.part]
-    for _ in range(int(s["icp_steps"])):
-        Rw, pos = forward_kinematics(body, R, trans)
-        x = _place(body, Rw, pos, body.points[sel], body.part[sel])
-        d, idx = sc.index.nearest(x.reshape(-1, 3))
-        w = (d < 2 * float(s["icp_reach_m"])).reshape(x.shape[:2])
-        delta = (sc.index.points[idx].reshape(x.shape) - x) * w[..., None]
-        trans = trans + delta.sum(1) / np.maximum(w.sum(1), 1)[:, None]
+    trans = pelvis - j0
     Rw, pos = forward_kinematics(body, R, trans)
-    e = sc.forward(Rw, pos, core)
-    keep = _distinct(e, Y, trans, int(s["roots"]))
+    e = sc.forward(Rw, pos, core, sc.sigma)
+    facing = np.arctan2(R0[:, 0, 2], R0[:, 2, 2])
+    keep = _distinct(e, facing, trans, int(s["roots"]))
     return R[keep], trans[keep]
 
 
@@ -294,7 +313,8 @@ def _spine_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray) -> np.ndarray:
     for _, _, limb in body.limbs:
         limbs |= body.subtree(limb.root)
     spine = body.subtree(body.names.index(SPINE[0])) & ~limbs
-    e = sc.stage(cand, np.repeat(trans[None], len(P), 0), spine, ~spine & ~limbs & ~body.subtree(body.names.index(SPINE[0])))
+    e = sc.stage(cand, np.repeat(trans[None], len(P), 0), spine,
+                 ~spine & ~limbs & ~body.subtree(body.names.index(SPINE[0])), coarse=True)
     return cand[int(np.argmin(e))]
 
 
@@ -316,29 +336,37 @@ def _limb_candidates(limb: Limb, u: np.ndarray, bend: np.ndarray, twist: np.ndar
 
 def _limb_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray, kind: str, side: str, limb: Limb,
                 fine_only: bool) -> np.ndarray:
-    """The best pose of one limb of hypothesis R (J, 3, 3), trans (3,): a coarse grid (unless fine_only)
-    then local refinement; returns the hypothesis' local rotations (J, 3, 3) with the limb posed."""
+    """The best pose of one limb of hypothesis R (J, 3, 3), trans (3,); returns the hypothesis' local
+    rotations (J, 3, 3) with the limb posed. Unless fine_only: the upper bone's direction alone on the
+    sphere (its own part scored), then the bend x twist grid below the best `upper_seeds` directions
+    (the whole limb scored); then local refinement of the best few."""
     s, body = sc.s, sc.body
     ls = s["limbs"][kind]
     moving = body.subtree(limb.root)
-    fixed = ~moving
     lo, hi = np.deg2rad(ls["bend_range_deg"])
 
-    def score(u, h, phi):
+    def score(u, h, phi, coarse=False, parts=moving):
         Rr, Rm = limb_rotations(limb, u, h, phi)
         cand = np.repeat(R[None], len(u), axis=0)
         cand[:, limb.root], cand[:, limb.mid] = Rr, Rm
-        return cand, sc.stage(cand, np.repeat(trans[None], len(u), 0), moving, fixed)
+        return cand, sc.stage(cand, np.repeat(trans[None], len(u), 0), parts, ~moving, coarse)
 
     if fine_only:
-        u0 = R[limb.root] @ limb.u0
-        seeds = (u0[None], (R[limb.root] @ limb.h0)[None], np.array([_bend_of(R, limb)]))
+        seeds = ((R[limb.root] @ limb.u0)[None], (R[limb.root] @ limb.h0)[None], np.array([_bend_of(R, limb)]))
     else:
         dirs = _fibonacci_sphere(int(s["directions"]))
         dirs = dirs[_within_limits(dirs, ls["limits"], side)]
-        u, h, phi = _limb_candidates(limb, dirs, np.deg2rad(ls["bend_deg"]), np.deg2rad(ls["twist_deg"]), None)
-        _, e = score(u, h, phi)
-        top = np.argsort(e)[:REFINE_SEEDS]
+        h = twisted_hinges(limb, dirs, np.zeros(len(dirs)))
+        upper = np.zeros_like(moving)
+        upper[limb.root] = True
+        _, e = score(dirs, h, np.full(len(dirs), limb.phi0), coarse=True, parts=upper)
+        top = _diverse(e, dirs, np.zeros(len(dirs)), int(s["upper_seeds"]))
+        spacing = np.sqrt(4 * np.pi / int(s["directions"]))
+        near, _, _ = _neighbours(dirs[top], h[top], np.zeros(len(top)), spacing / 2, side, ls["limits"])
+        near = np.unique(np.round(near, 9), axis=0)
+        u, h, phi = _limb_candidates(limb, near, np.deg2rad(ls["bend_deg"]), np.deg2rad(ls["twist_deg"]), None)
+        _, e = score(u, h, phi, coarse=True)
+        top = _diverse(e, u, phi, REFINE_SEEDS)
         seeds = (u[top], h[top], phi[top])
     step = np.deg2rad(float(s["refine_deg"]))
     for _ in range(int(s["refine_rounds"])):
@@ -349,6 +377,19 @@ def _limb_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray, kind: str, side: 
         seeds = (u[top], h[top], phi[top])
         step /= 2
     return cand[top[0]]
+
+
+def _diverse(e: np.ndarray, u: np.ndarray, phi: np.ndarray, n: int) -> np.ndarray:
+    """Indices of the n lowest energies e (K,) whose directions u (K, 3) differ by more than DIVERSE_DEG or
+    whose bends phi (K,) differ by more than DIVERSE_DEG."""
+    out: list[int] = []
+    cos_min, dphi = np.cos(np.deg2rad(DIVERSE_DEG)), np.deg2rad(DIVERSE_DEG)
+    for k in np.argsort(e):
+        if not np.isfinite(e[k]) or len(out) == n:
+            break
+        if all(u[k] @ u[i] < cos_min or abs(phi[k] - phi[i]) > dphi for i in out):
+            out.append(int(k))
+    return np.array(out)
 
 
 def _bend_of(R: np.ndarray, limb: Limb) -> float:
@@ -378,6 +419,16 @@ def _neighbours(u, h, phi, step: float, side: str, limits: list):
     return U9, H9, np.concatenate([PH3, PH3 + step, PH3 - step])
 
 
+def _search_parts(sc: _Scorer, R: np.ndarray, trans: np.ndarray, limbs: list, spine: bool,
+                  fine_only: bool = False) -> np.ndarray:
+    """Hypothesis R (J, 3, 3), trans (3,) with the spine (when `spine`) and then `limbs` searched."""
+    if spine:
+        R = _spine_stage(sc, R, trans)
+    for kind, side, limb in limbs:
+        R = _limb_stage(sc, R, trans, kind, side, limb, fine_only)
+    return R
+
+
 def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, index=None) -> list[BodyState]:
     """Cold-start candidates for scan points (P, 3) (metres, Y up, outliers removed), the model with
     shape beta (B,), settings s (the spec's `solver.pose_search`): the `candidates` best BodyStates
@@ -390,17 +441,19 @@ def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, inde
     body = part_body(model, beta, s)
     sc = _Scorer(body, index, DistanceGrid(points, float(s["grid_cell_m"]), 0.3), q, s)
     roots, trans = _root_stage(sc, points)
-    found = []
-    for R, t in zip(roots, trans):
-        R = R.copy()
-        for p in range(int(s["passes"])):
-            R = _spine_stage(sc, R, t)
-            for kind, side, limb in body.limbs:
-                R = _limb_stage(sc, R, t, kind, side, limb, fine_only=p > 0)
-        found.append(R)
-    found = np.stack(found)
-    e = sc.total(found, trans)
-    order = np.argsort(e)[: int(s["candidates"])]
+    flips = roots.copy()
+    flips[:, 0] = rotation_about([0.0, 1.0, 0.0], np.full(len(roots), np.pi)) @ roots[:, 0]
+    roots, trans = np.concatenate([roots, flips]), np.concatenate([trans, trans])
+    on_root = [(k, side, limb) for k, side, limb in body.limbs if limb.parent == 0]
+    others = [(k, side, limb) for k, side, limb in body.limbs if limb.parent != 0]
+    found = np.stack([_search_parts(sc, R.copy(), t, on_root, True) for R, t in zip(roots, trans)])
+    keep = np.argsort(sc.total(found, trans))[: int(s["roots"])]
+    found, trans = found[keep], trans[keep]
+    for k in range(len(found)):
+        found[k] = _search_parts(sc, found[k], trans[k], others, False)
+        for _ in range(int(s["passes"]) - 1):
+            found[k] = _search_parts(sc, found[k], trans[k], body.limbs, True, fine_only=True)
+    order = np.argsort(sc.total(found, trans))[: int(s["candidates"])]
     pose = Rotation.from_matrix(found[order].reshape(-1, 3, 3)).as_rotvec().reshape(len(order), -1, 3)
     return [BodyState(p, t.copy(), np.asarray(beta, dtype=np.float64).copy(), np.zeros((model.n_vertices, 3)))
             for p, t in zip(pose, trans[order])]
