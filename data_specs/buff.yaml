@@ -88,7 +88,7 @@ solver:
     refine_deg: 12
     refine_rounds: 2
     passes: 2
-    candidates: 2
+    candidates: 3
     limbs:
       arm:
         joints: [left_shoulder, left_elbow, left_wrist]

@@ -187,7 +187,12 @@ def _add_synth(sub):
     p.add_argument("--garments", nargs="+", metavar="CODE",
                    help="garment codes (buff: shortlong shortshort; inria: wide layered; either: minimal (no "
                         "clothing), underwear; default: the kind's)")
-    p.add_argument("--actions", nargs="+", metavar="NAME", help="actions (default: the kind's three)")
+    p.add_argument("--actions", nargs="+", metavar="NAME",
+                   help="actions (default: the kind's three): motions tilt_twist_left hips shoulders_mill walk spin "
+                        "knee, or pose families (a different pose every frame) t_pose arms_v arms_crossed "
+                        "hands_on_hips hands_behind_back reach_forward leg_raised squat lunge bend_forward turned random")
+    p.add_argument("--poses", action="store_true",
+                   help="the pose library: every pose family as an action (after any --actions)")
     length = p.add_mutually_exclusive_group()
     length.add_argument("--frames", type=int, help="frames per sequence")
     length.add_argument("--seconds", type=_finite, default=2.0, help="sequence length in seconds (default 2)")
@@ -216,8 +221,11 @@ def _run_synth(args) -> int:
 
     out = Path(args.out)
     if not args.preview_only:
+        from toolkit.synth.poses import FAMILIES
+
+        actions = (args.actions or []) + list(FAMILIES) if args.poses else args.actions
         cfg = SynthConfig(out=out, kind=args.kind, subjects=args.subjects, garments=args.garments,
-                          actions=args.actions, frames=args.frames, seconds=args.seconds,
+                          actions=actions, frames=args.frames, seconds=args.seconds,
                           resolution=args.resolution, seed=args.seed, skin_like=args.skin_like,
                           noise_mm=args.noise_mm, workers=args.workers, subject_model=args.subject_model)
         for s in generate(cfg):

@@ -24,7 +24,8 @@ from toolkit.errors import UnderclothError
 from toolkit.io_atomic import write_json, write_npy, write_npz
 from toolkit.synth.garments import GARMENTS, LAG_TAU_S, MINIMAL, Outfit, clothed_surface, make_outfit
 from toolkit.synth.markers import occlusion_mask, place_markers
-from toolkit.synth.motion import ACTIONS, J, action_trajectory
+from toolkit.synth.motion import J
+from toolkit.synth.poses import ALL_ACTIONS, trajectory
 from toolkit.synth.scanner import HoleModel, ScannerSettings, hole_model, ring_cameras, scan
 from toolkit.synth.subject import SUBJECT_MODELS, Rig, Subject, build_rig, make_subject
 
@@ -77,8 +78,8 @@ def _check(cfg: SynthConfig) -> None:
         if g not in known_g:
             raise UnderclothError(f"{cfg.out}: unknown synthetic garment {g!r}; choose from {', '.join(known_g)}")
     for a in cfg.actions or ():
-        if a not in ACTIONS:
-            raise UnderclothError(f"{cfg.out}: unknown synthetic action {a!r}; choose from {', '.join(ACTIONS)}")
+        if a not in ALL_ACTIONS:
+            raise UnderclothError(f"{cfg.out}: unknown synthetic action {a!r}; choose from {', '.join(ALL_ACTIONS)}")
     if cfg.subject_model not in SUBJECT_MODELS:
         raise UnderclothError(f"{cfg.out}: subject model must be one of {', '.join(SUBJECT_MODELS)}, "
                               f"got {cfg.subject_model!r}")
@@ -272,7 +273,7 @@ def generate_sequence(cfg: SynthConfig, spec: dict, plan: SequencePlan, root: Pa
     index = int(sid) - 1 if sid.isdigit() else 0
     skin_like = cfg.skin_like == "all" or (cfg.skin_like == "auto" and index % 3 == 2)
     outfit = make_outfit(plan.code, rig, subject, rng, skin_like)
-    pose, trans = action_trajectory(plan.action, n_frames, fps, rng, rig.joints)
+    pose, trans = trajectory(plan.action, n_frames, fps, rng, rig.joints)
     verts, joints, lag_v, lag_j = _posed_track(model, subject, pose, trans, fps)
     hole = hole_model(rig, rng)
     edge = np.median(np.linalg.norm(rig.rest[rig.faces[:, 0]] - rig.rest[rig.faces[:, 1]], axis=1))
@@ -320,7 +321,7 @@ def generate(cfg: SynthConfig, progress: bool = True) -> list[dict]:
     spec = load_spec(cfg.kind)
     root = Path(cfg.out)
     garments = cfg.garments or list(GARMENTS[cfg.kind])
-    actions = cfg.actions or [a for a in spec["actions"] if a in ACTIONS]
+    actions = cfg.actions or [a for a in spec["actions"] if a in ALL_ACTIONS]
     cache: dict = {}
     summaries = []
     subjects = {}

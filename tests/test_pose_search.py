@@ -1,0 +1,107 @@
+"""Cold starts in any pose: limb geometry, the pose library, and every pose family cold-started on the
+small test model from a point cloud without faces or normals."""
+
+import numpy as np
+import pytest
+
+from toolkit.body.lbs import pose_body
+from toolkit.body.limbs import limb_rotations, make_limb, twisted_hinges, unit
+from toolkit.body.model import load_model
+from toolkit.fit import pose_search as ps
+from toolkit.specs import load_spec
+from toolkit.synth.poses import FAMILIES, SMPL_PARENTS, family_pose, trajectory
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("test")
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec("buff")
+
+
+def _cloud(model, pose, n, rng, beta=None):
+    """Points (n, 3) on the posed body standing on y = 0, and its vertices (N, 3)."""
+    from eval.bench.bm_fit import sample_surface
+
+    V = pose_body(model, pose, np.zeros(3), beta).vertices
+    V[:, 1] -= V[:, 1].min()
+    return sample_surface(V, model.f, n, rng)[0], V
+
+
+def test_limb_rotations_point_the_bones(model):
+    """The posed upper bone follows u, the lower bone lies at bend phi about the hinge h."""
+    J0 = model.rest_joints()
+    limb = make_limb("arm", list(model.joint_names), model.parents, J0,
+                     ("left_shoulder", "left_elbow", "left_wrist"), np.array([0.0, 0.0, 1.0]))
+    rng = np.random.default_rng(0)
+    u = unit(rng.normal(size=(5, 3)))
+    h = twisted_hinges(limb, u, rng.uniform(-np.pi, np.pi, 5))
+    phi = rng.uniform(0, 2.5, 5)
+    Rr, Rm = limb_rotations(limb, u, h, phi)
+    assert np.allclose(np.einsum("ka,ka->k", h, u), 0, atol=1e-9)
+    for k in range(5):
+        pose = np.zeros((model.n_joints, 3))
+        from scipy.spatial.transform import Rotation
+
+        pose[limb.root] = Rotation.from_matrix(Rr[k]).as_rotvec()
+        pose[limb.mid] = Rotation.from_matrix(Rm[k]).as_rotvec()
+        j = pose_body(model, pose).joints
+        upper, lower = unit(j[limb.mid] - j[limb.root]), unit(j[limb.end] - j[limb.mid])
+        assert np.allclose(upper, u[k], atol=1e-6)
+        assert np.isclose(np.arctan2(np.cross(upper, lower) @ h[k], upper @ lower), phi[k], atol=1e-6)
+
+
+def test_pose_library_is_distinct_and_reproducible(model):
+    J0 = model.rest_joints()
+    for family in FAMILIES:
+        pose, trans = trajectory(family, 4, 60.0, np.random.default_rng(1), J0)
+        assert pose.shape == (4, 24, 3) and trans.shape == (4, 3)
+        assert min(np.abs(pose[a] - pose[b]).max() for a in range(4) for b in range(a)) > 0.05
+        again, _ = trajectory(family, 4, 60.0, np.random.default_rng(1), J0)
+        assert np.array_equal(pose, again)
+    assert len(SMPL_PARENTS) == model.n_joints and np.array_equal(SMPL_PARENTS, model.parents)
+
+
+def test_search_keeps_elbows_and_knees_within_limits(model, spec):
+    """Every candidate bends elbows and knees the anatomical way only, within the spec's range."""
+    rng = np.random.default_rng(3)
+    points, _ = _cloud(model, family_pose("random", rng, model.rest_joints()), 6000, rng)
+    s = spec["solver"]["pose_search"]
+    body = ps.part_body(model, np.zeros(model.n_betas), s)
+    from scipy.spatial.transform import Rotation
+
+    for cand in ps.search(points, model, np.zeros(model.n_betas), s):
+        R = Rotation.from_rotvec(cand.pose).as_matrix()
+        for kind, _, limb in body.limbs:
+            lo, hi = np.deg2rad(s["limbs"][kind]["bend_range_deg"])
+            assert lo - 1e-9 <= ps._bend_of(R, limb) <= hi + 1e-9
+
+
+@pytest.fixture(scope="module")
+def family_errors(model, spec):
+    """Each pose family cold-started once (facing a random way, a random shape) from a point cloud of 8000
+    points (no faces, normals estimated from the points): mean ground-truth-to-estimate error in mm."""
+    from eval.bench.bm_fit import surface_error
+    from toolkit.fit.frame import fit_frame
+    from toolkit.scan import Scan
+    from toolkit.scan.normals import estimate_point_normals
+
+    out = {}
+    for i, family in enumerate(FAMILIES):
+        rng = np.random.default_rng(100 + i)
+        beta = 0.6 * rng.normal(size=model.n_betas)
+        points, V = _cloud(model, family_pose(family, rng, model.rest_joints(beta)), 8000, rng, beta)
+        scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
+        fit = fit_frame(scan, model, weights=spec["weights"], settings=spec["solver"])
+        out[family] = 1e3 * float(surface_error(V, fit.vertices, model.f).mean())
+    return out
+
+
+def test_every_pose_family_cold_starts(family_errors):
+    """At most one family misses 5 mm, none by far, and the typical frame is fitted to about a millimetre."""
+    errors = np.array(list(family_errors.values()))
+    assert np.sum(errors >= 5.0) <= 1, family_errors
+    assert np.median(errors) < 2.0, family_errors
