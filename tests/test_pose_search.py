@@ -85,7 +85,7 @@ def family_errors(model, spec):
     """Each pose family cold-started once (facing a random way, a random shape) from a point cloud of 8000
     points (no faces, normals estimated from the points): mean ground-truth-to-estimate error in mm."""
     from eval.bench.bm_fit import surface_error
-    from toolkit.fit.frame import fit_frame
+    from toolkit.fit.stages import register_frame
     from toolkit.scan import Scan
     from toolkit.scan.normals import estimate_point_normals
 
@@ -95,7 +95,7 @@ def family_errors(model, spec):
         beta = 0.6 * rng.normal(size=model.n_betas)
         points, V = _cloud(model, family_pose(family, rng, model.rest_joints(beta)), 8000, rng, beta)
         scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
-        fit = fit_frame(scan, model, weights=spec["weights"], settings=spec["solver"])
+        fit = register_frame(scan, model, spec["weights"], spec["solver"])
         out[family] = 1e3 * float(surface_error(V, fit.vertices, model.f).mean())
     return out
 

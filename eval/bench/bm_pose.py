@@ -1,7 +1,7 @@
 """Pose-stress benchmark: every frame of a pose library fitted from a cold start (success, mm, seconds).
 
-    python -m eval.bench.bm_pose --cold [--data DIR] [--frames a:b:step] [--workers 2] [--model NAME]
-        [--spec KIND|YAML] [--out results.json]
+    python -m eval.bench.bm_pose --cold [--data DIR] [--garments CODE ...] [--frames a:b:step] [--workers 2]
+        [--model NAME] [--spec KIND|YAML] [--out results.json]
 
 The data is a dataset in the project's layout, by default the pose library of `undercloth synth`
 (generated into `--data` when it holds no dataset: every pose family of toolkit.synth.poses, naked
@@ -14,7 +14,7 @@ automatic initialisation; the only mode). Naked scans are fitted as all skin, cl
 their ground-truth skin/cloth labels (the objective the method fits once segmented). A frame's error
 is the mean distance from the ground-truth body's vertices to the fitted body (mm); it succeeds
 below `--success-mm` (5). Printed per garment and pose family: frames, success rate, mean, median and
-95th percentile error, median wall and CPU seconds per cold start (the whole fit_frame). Frames run
+95th percentile error, median wall and CPU seconds per cold start (the whole registration fit). Frames run
 in `--workers` processes (one BLAS thread each), so with 2 workers on 2 cores a frame's wall time
 is that of a loaded core.
 """
@@ -51,7 +51,7 @@ def cold_fit(root: str, subject: str, sequence: str, frame: int, model_name: str
     from eval.bench.bm_fit import surface_error
     from toolkit.body.model import load_model
     from toolkit.datasets import Dataset
-    from toolkit.fit.frame import fit_frame
+    from toolkit.fit.stages import register_frame
     from toolkit.specs import load_spec
 
     data = Dataset(root)
@@ -64,7 +64,7 @@ def cold_fit(root: str, subject: str, sequence: str, frame: int, model_name: str
         labels = seq.gt_labels(frame)
         labels = None if labels is None else labels[scan.source_index]
     t0, c0 = time.perf_counter(), time.process_time()
-    fit = fit_frame(scan, model, labels=labels, weights=spec["weights"], settings=spec["solver"])
+    fit = register_frame(scan, model, spec["weights"], spec["solver"], labels)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     gt_V, _ = seq.gt_body(frame)
     err = 1e3 * float(surface_error(gt_V, fit.vertices, model.f).mean())
@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cold", action="store_true", required=True, help="fit every frame from a cold start")
     parser.add_argument("--data", default="out/bench_pose/data", help="dataset root (generated when absent)")
+    parser.add_argument("--garments", nargs="+", help="only the sequences of these garment codes (default all)")
     parser.add_argument("--frames", default="0:", help="python slice over each sequence's frames (default all)")
     parser.add_argument("--library-frames", type=int, default=20, help="frames per family when generating")
     parser.add_argument("--resolution", type=int, default=100_000, help="scan vertices when generating")
@@ -129,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     root = ensure_library(Path(args.data), args.library_frames, args.resolution)
     data = Dataset(root)
     jobs = [(str(root), seq.subject, seq.name, f, args.model, args.spec)
-            for seq in data.sequences() for f in select_frames(seq.frames, args.frames)]
+            for seq in data.sequences() if not args.garments or seq.garment in args.garments
+            for f in select_frames(seq.frames, args.frames)]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=get_context("spawn"), initializer=_warm_up) as pool:
         rows = []
