@@ -6,8 +6,9 @@
 - `from_joints`: given 3-D landmarks (init_joints.npz; the INRIA protocol): root by Procrustes, then
   Gauss-Newton on the joints.
 - `automatic`: no previous frame and no landmarks: the candidates of the pose search over the kinematic
-  tree (toolkit.fit.pose_search: any pose, from the scan points alone); a few globals iterations on
-  each and the best kept.
+  tree (toolkit.fit.pose_search: any pose, from the scan points alone) and the upright pose facing
+  either way along the scan's thinnest horizontal axis; a few globals iterations on each and the best
+  kept.
 
 `registration_start` chooses among them for stage 1 and returns the objective a cold start aligns with
 first (every point skin; toolkit.fit.objective.all_skin_objective).
@@ -42,6 +43,11 @@ def rest_state(model: BodyModel, beta: np.ndarray | None = None) -> T.BodyState:
     """Zero pose and translation, shape beta (B,) (None = the mean shape), T_Est = M(beta, 0)."""
     b = np.zeros(model.n_betas) if beta is None else np.asarray(beta, dtype=np.float64).reshape(model.n_betas)
     return T.BodyState(np.zeros((model.n_joints, 3)), np.zeros(3), b, np.zeros((model.n_vertices, 3)))
+
+
+def _rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
 def _axis_angle(R: np.ndarray) -> np.ndarray:
@@ -84,11 +90,36 @@ def _robust_body_points(points: np.ndarray) -> np.ndarray:
     return points[keep] if keep.sum() > 10 else points
 
 
+def upright_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -> list[T.BodyState]:
+    """Upright states facing both ways along the thinnest horizontal axis of the scan points (P, 3), feet on
+    the scan's floor, shape beta (B,)."""
+    pts = _robust_body_points(points)
+    xz = pts[:, [0, 2]] - np.median(pts[:, [0, 2]], axis=0)
+    evals, evecs = np.linalg.eigh(xz.T @ xz)
+    side = evecs[:, 1]  # widest horizontal direction: the body's left-right axis
+    yaw = -np.arctan2(side[1], side[0])  # rotation about +Y taking model +X to `side`
+    rest = model.rest_shape(beta)
+    lo = np.percentile(pts[:, 1], 3.0)
+    out = []
+    for flip in (0.0, np.pi):
+        R = _rotation_y(yaw + flip)
+        v = rest @ R.T
+        trans = np.array([np.median(pts[:, 0]) - np.median(v[:, 0]), lo - v[:, 1].min(),
+                          np.median(pts[:, 2]) - np.median(v[:, 2])])
+        pose = np.zeros((model.n_joints, 3))
+        pose[0] = _axis_angle(R)
+        # pose_body rotates about the root joint, not the origin: shift so the root stays put
+        j0 = model.rest_joints(beta)[0]
+        trans = trans + R @ j0 - j0
+        out.append(T.BodyState(pose, trans, beta.copy(), np.zeros((model.n_vertices, 3))))
+    return out
+
+
 def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[T.BodyState, int]:
     """The best of the pose search's candidates (toolkit.fit.pose_search, on the scan points (P, 3) near
-    the person) after solver.iterations_flip globals iterations each (trunk and legs only, the first
-    Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse` objective: (state,
-    evaluations)."""
+    the person) and the two upright ones after solver.iterations_flip globals iterations each (trunk and
+    legs only, the first Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse`
+    objective: (state, evaluations)."""
     from toolkit.fit.pose_search import search
 
     model, s = coarse.model, coarse.s
@@ -96,7 +127,8 @@ def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[
     trunk_free[:3 * model.n_joints] &= np.repeat(joint_depth(model.parents) <= s["pose_depth_stages"][0], 3)
     flip_eval = partial(evaluate_proxy, coarse, n_skin=int(s["flip_skin_points"]))
     best, n = None, 0
-    for cand in search(_robust_body_points(points), model, beta, s["pose_search"]):
+    candidates = search(_robust_body_points(points), model, beta, s["pose_search"])
+    for cand in candidates + upright_candidates(model, points, beta):
         c_state, c_energy, _, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
                                              [float(s["sigma_m"][0])], False, trunk_free,
                                              coarse.proxy.model.n_vertices)
