@@ -191,6 +191,18 @@ keys:
           sequence_weight: {type: number, min: 0, default: 1.0, doc: weight of the sequence's mean P(skin) per vertex against the frame's own}
           skin_bias: {type: number, min: 0, default: 1.0, doc: nats on the skin label, so only sure skin is skin}
           frames: {type: int, min: 1, default: 10, doc: registered frames (spread over the sequence) that measure hug and slide}
+  tracking:
+    type: dict
+    default: {}
+    doc: registration of a sequence (toolkit.tracking) and the fit quality of its frames (toolkit.fit.quality)
+    keys:
+      bridge_step: {type: int, min: 0, default: 3, doc: "chunk key frames are registered one after another, each warm-started from the previous key through every bridge_step-th frame of the sequence between them (fitted coarsely, not kept); 0 = straight from the previous key"}
+      quality_points: {type: int, min: 1, default: 20000, doc: scan points (evenly strided) the quality measures use}
+      skin_far_m: {type: number, min: 0, default: 0.01, doc: a skin scan point farther than this from the fitted surface is unexplained}
+      cloth_far_m: {type: number, min: 0, default: 0.08, doc: the same for cloth scan points (which may stand off the body); a fitted vertex this far from every scan point is uncovered}
+      window: {type: int, min: 1, default: 5, doc: a frame is compared with the median of the frames this many either side}
+      ratio: {type: number, min: 1, default: 2.0, doc: "a frame is bad when its score (unexplained + uncovered shares) exceeds ratio x the smaller of its neighbours' median and the sequence median ..."}
+      floor: {type: number, min: 0, default: 0.02, doc: "... and this absolute score"}
   initialisation:
     type: dict
     default: {}

@@ -8,4 +8,5 @@
     python -m eval.bench.bm_scanner    point clouds, floors, turntables, far outliers, 1M points (accuracy, time)
     python -m eval.bench.bm_segment    skin/garment segmentation accuracy and MRF time
     python -m eval.bench.bm_synth      the synthetic scan generator
+    python -m eval.bench.bm_tracking   whole sequences: per-frame errors, worst frame against the median, s per frame
 """
