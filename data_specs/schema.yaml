@@ -203,6 +203,7 @@ keys:
       window: {type: int, min: 1, default: 5, doc: a frame is compared with the median of the frames this many either side}
       ratio: {type: number, min: 1, default: 2.0, doc: "a frame is bad when its score (unexplained + uncovered shares) exceeds ratio x the smaller of its neighbours' median and the sequence median ..."}
       floor: {type: number, min: 0, default: 0.02, doc: "... and this absolute score"}
+      refit_rounds: {type: int, min: 0, default: 3, doc: "rounds of re-fitting the runs of bad frames from their neighbours (a frame is tried once; a mended stretch lowers the sequence median, so another round may find more)"}
   initialisation:
     type: dict
     default: {}

@@ -107,7 +107,8 @@ def machine_info() -> dict:
 
 
 def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) -> list[dict]:
-    """Per-stage timings (s) from each results folder's `run.json` per sequence: [{run, subject, sequence, timings}]."""
+    """Per-stage timings (s) from each results folder's `run.json` per sequence, with the frames its
+    registration named badly fitted: [{run, subject, sequence, timings, bad_frames}]."""
     rows, seen = [], set()
     for m in methods:
         for subject, seq in sequences:
@@ -116,9 +117,11 @@ def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) 
             if (m.out, subject, seq) in seen or not path.is_file():
                 continue
             seen.add((m.out, subject, seq))
-            timings = results.read_run().get("timings") or {}
+            run = results.read_run()
+            timings = run.get("timings") or {}
             rows.append({"run": m.label or m.out.name, "subject": subject, "sequence": seq,
-                         "timings": {k: _seconds(v, path, k) for k, v in timings.items()}})
+                         "timings": {k: _seconds(v, path, k) for k, v in timings.items()},
+                         "bad_frames": (run.get("tracking") or {}).get("bad_frames", [])})
     return rows
 
 
@@ -315,6 +318,9 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
     doc["timings"] = timings
     if timings:
         lines += ["## Timings per stage (s)", "", timings_markdown(timings), TIMINGS_NOTE, ""]
+        bad = [f"- {r['run']} {r['subject']}/{r['sequence']}: frames {', '.join(map(str, r['bad_frames']))}"
+               for r in timings if r["bad_frames"]]
+        lines += ["## Frames fitted much worse than their neighbours", "", *(bad or ["none"]), ""]
     lines += machine_markdown(info)
     write_json(report_dir / "results.json", json_ready(doc))
     with atomic_path(report_dir / "report.md") as tmp:

@@ -145,7 +145,7 @@ def dataset(tmp_path_factory):
 def _options(**kw):
     from toolkit.pipeline import FitOptions
 
-    return FitOptions(model="test", chunk=2, **kw)
+    return FitOptions(model="test", chunk=3, **kw)  # key frames 1 and 4, chunk tasks fit 2-3
 
 
 @pytest.fixture(scope="module")
@@ -215,14 +215,14 @@ def _kill_worker_running(client, prefix: str, suffix: str, timeout_s: float) -> 
 
 @pytest.mark.slow
 def test_worker_killed_mid_chunk_loses_nothing(cluster, dataset, reference, tmp_path):
-    """Kill the worker registering frames 1-2 once frame 1 is written: the chunk is redone elsewhere,
-    reusing frame 1; the results equal the local run's; then a re-run after losing files redoes only those."""
+    """Kill the worker registering frames 2-3 (after key frames 1 and 4) once frame 2 is written: the chunk
+    is redone elsewhere, reusing frame 2; the results equal the local run's; then a re-run after losing files redoes only those."""
     from toolkit.pipeline import fit_path
 
     out = tmp_path / "out"
     seq_out = out / "00001" / SEQ
     client = dask_client(cluster.scheduler_address)
-    first = seq_out / "registration" / f"{SEQ}.000001.ply"
+    first = seq_out / "registration" / f"{SEQ}.000002.ply"
     result: dict = {}
 
     def fit():

@@ -11,8 +11,9 @@ from toolkit.cli import main
 def test_eval_buff_report(tmp_path, capsys, buff_layout):
     root, out = buff_layout.write(tmp_path, {"detailed": 2.0, "naive": 5.0})
     _, allcloth = buff_layout.write(tmp_path / "ac", {"detailed": 3.0})
-    for s in buff_layout.subjects:
-        (out / s / buff_layout.seqs[0] / "run.json").write_text(json.dumps({"timings": {"segment": 1.5, "fit": 4.0}}))
+    for k, s in enumerate(buff_layout.subjects):
+        (out / s / buff_layout.seqs[0] / "run.json").write_text(json.dumps(
+            {"timings": {"segment": 1.5, "fit": 4.0}, "tracking": {"bad_frames": [7, 8] if k == 0 else []}}))
     rep = tmp_path / "report"
     assert main(["eval", str(out), f"allcloth={allcloth}", "--gt", str(root), "--out", str(rep)]) == 0
     assert str(rep / "report.md") in capsys.readouterr().out
@@ -22,6 +23,8 @@ def test_eval_buff_report(tmp_path, capsys, buff_layout):
         assert [float(v) for v in rows[name]] == pytest.approx([offset] * len(rows[name]), abs=0.015)
     assert md.index("| naive |") < md.index("| allcloth/detailed |") < md.index("| detailed |")
     assert "## Timings per stage (s)" in md and "| 1.5 | 4.0 | 5.5 |" in md
+    assert f"{out.name} {buff_layout.subjects[0]}/{buff_layout.seqs[0]}: frames 7, 8" in md
+    assert md.count(": frames ") == 1
     assert "## Machine and versions" in md
     table = list(csv.DictReader((rep / "buff_table_forward.csv").open()))
     assert {r["method"] for r in table} == {"naive", "allcloth/detailed", "detailed"}

@@ -70,7 +70,7 @@ def test_quality_sees_a_misplaced_arm():
 
 
 def _fit(tag, energy):
-    return SimpleNamespace(tag=tag, energies={"total": energy})
+    return SimpleNamespace(tag=tag, quality={"energy": energy})
 
 
 def test_refit_run_keeps_the_lowest_energy_from_both_sides():

@@ -5,8 +5,8 @@ stages on a frame in toolkit.fit.stages). Every stage writes its results in the 
 (docs/data-layout.md, toolkit.results) through atomic writes and skips what is already there unless
 `force`; what is there counts only if this run's settings made it (toolkit.provenance: otherwise the
 stage and the later ones are redone), and one run at a time writes a sequence's results. Frames are
-independent tasks (registration in chunks of consecutive frames, so each warm-starts from the
-previous one) that run here, in a process pool, or on a Dask cluster.
+independent tasks (registration in chunks of consecutive frames, each warm-started from the
+previous one and the first from the key frames registered before them, toolkit.tracking) that run here, in a process pool, or on a Dask cluster.
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ from toolkit.fusion import sample_frames
 from toolkit.provenance import file_stamp, prepare_stage, run_lock, stage_keys
 from toolkit.results import DETAILED, FUSION, REGISTRATION, ResultsLayout
 from toolkit.segment.sequence import sequence_appearance, sequence_geometry
-from toolkit.tasks import build_fusion, cached_model, refine_frames, register_chunk, segment_frames, stage_weights
+from toolkit.tasks import build_fusion, cached_model, refine_frames, segment_frames, stage_weights
+from toolkit.tracking import register_sequence
 
 log = logging.getLogger(__name__)
 
@@ -154,12 +155,12 @@ def _collect(stage: StageLog, results: list[dict]) -> None:
 
 
 def _registration(job: SequenceJob, seq) -> StageLog:
-    """Stage 1 over the selected frames in chunks; job.done becomes the frames registered."""
+    """Stage 1 over the selected frames: key frames, chunks, quality and re-fits (toolkit.tracking);
+    job.done becomes the frames registered, job.tracking the run.json record."""
     st, o = StageLog(), job.options
-    res = run_tasks(register_chunk, [(job.ref, c, job.layout, job.model_name, o.force, o.strict)
-                                     for c in chunks(job.frames, o.chunk or REGISTRATION_CHUNK)],
-                    desc="registration", **job.run_kw)
-    _collect(st, [r for chunk in res for r in chunk])
+    res, job.tracking = register_sequence(job.ref, job.frames, seq.frames, job.layout, job.model_name,
+                                          o.chunk or REGISTRATION_CHUNK, o.force, o.strict, job.run_kw)
+    _collect(st, res)
     job.done = [f for f in job.frames if job.layout.registration(f).is_file()]
     if not job.done:
         raise UnderclothError(f"{seq.path}: no frame could be registered; see the warnings above")
@@ -250,6 +251,7 @@ def _run_record(job: SequenceJob, seq, stages: dict[str, StageLog], fusion_frame
         "warnings": [w for v in stages.values() for w in v.warnings],
         "reused": {k: v.reused for k, v in stages.items()},
         "cleaning": stages["registration"].cleaning,
+        "tracking": job.tracking,
     }
 
 

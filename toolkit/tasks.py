@@ -5,7 +5,8 @@ results layout (toolkit.results) atomically, skips what is done unless `force`, 
 stage on each frame (toolkit.fit.stages; the segmentation in toolkit.segment; the fusion scan in
 toolkit.fusion):
 
-- `register_chunk`: stage 1 on consecutive frames, each warm-started from the previous one;
+- `register_chunk`: stage 1 on consecutive frames, each warm-started from the previous one (the chunk's
+  first frame registered before; the order and the re-fits of bad frames in toolkit.tracking);
 - `segment_frames`: stage 2, labels of every scan point;
 - `build_fusion`: stages 3 and 4, the fusion scan and the fusion mesh T_Fu;
 - `refine_frames`: stage 5, the detailed body of every frame.
@@ -16,6 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -26,6 +28,7 @@ from toolkit.datasets import SequenceRef
 from toolkit.errors import UnderclothError
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.landmarks import sequence_landmarks
+from toolkit.fit.quality import frame_quality
 from toolkit.fit.stages import fit_fusion_mesh, refine_frame, register_frame
 from toolkit.fusion import FusionScan, merge, thin, unpose_frame
 from toolkit.geometry import mesh_edges
@@ -88,43 +91,80 @@ def _given_joints(joints: np.ndarray | None, row: int) -> np.ndarray | None:
     return given if np.isfinite(given).all(axis=1).sum() >= 3 else None
 
 
-def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, force: bool,
-                   strict: bool) -> list[dict]:
-    """Stage 1 task: fit consecutive frames (T_cloth^k, theta_k), warm-started from the previous frame.
+@dataclass
+class Registered:
+    """One frame's registration: frame number, fit (FrameFit), quality measures (toolkit.fit.quality)
+    and how it started: 'cold', 'warm' (from a neighbour's fit) or 'joints' (given landmarks)."""
+
+    frame: int
+    fit: FrameFit
+    quality: dict
+    start: str
+
+
+def register_scan(seq, frame: int, scan: Scan, model, spec: dict, prev: FrameFit | None, joints: np.ndarray | None,
+                  coarse: bool = False) -> Registered:
+    """Stage 1 on one frame (T_cloth^k, theta_k) warm-started from prev (a neighbour's fit; None = a cold
+    start, or the frame's given joints: joints (F, J, 3) the sequence's landmarks, sequence_landmarks),
+    with its quality measures; coarse: the globals only and no quality (a bridge frame on the way to a
+    key frame, toolkit.tracking).
 
     Textured scans are registered with every point skin. Untextured ones (spec `colour: false`, INRIA)
     have every point cloth, so the body is kept inside wide clothing instead of being dragged into it;
     with `initialisation: landmarks` every frame starts from its own given joints (init_joints.npz),
     which a landmark term of weight `weights.joints` then holds; T_cloth^k only has to carry the right
     pose for unposing the fusion scan, not to hug the cloth."""
-    seq = ref.open()
-    model, spec = cached_model(model_name), ref.spec
-    joints = sequence_landmarks(seq, spec)
     every_frame = joints is not None and spec["initialisation"]["landmarks"]
-    results, prev = [], None
-    for frame in frames:
-        npz = layout.registration(frame)
-        reused = intact_fit(npz) if layout.is_done(REGISTRATION, frame) and not force else None
+    given = _given_joints(joints, seq.frame_index(frame)) if prev is None or every_frame else None
+    labels = None if spec["colour"] else np.full(scan.n_points, CLOTH)
+    settings = dict(spec["solver"], iterations_free_warm=0) if coarse else spec["solver"]
+    fit = register_frame(scan, model, spec["weights"], settings, labels, previous=prev, joints=given)
+    start = "joints" if given is not None else "warm" if prev is not None else "cold"
+    return Registered(frame, fit, {} if coarse else frame_quality_of(spec, scan, fit), start)
+
+
+def frame_quality_of(spec: dict, scan: Scan, fit: FrameFit) -> dict:
+    """The quality measures (toolkit.fit.quality) of a frame's registration: every point skin on textured
+    scans, cloth on untextured ones (as registered)."""
+    return frame_quality(scan.points, np.full(scan.n_points, bool(spec["colour"])), fit.vertices, fit.faces,
+                         fit.energies["total"], spec["tracking"])
+
+
+def register_and_save(seq, frame: int, model, spec: dict, prev: FrameFit | None, joints: np.ndarray | None,
+                      layout: ResultsLayout, strict: bool) -> tuple[dict, Registered | None]:
+    """Register one frame from prev (register_scan) and write it: (its summary for run.json, the
+    registration), or (a 'skipped' summary, None) when its scan cannot be read (an error with strict)."""
+    try:
+        scan = seq.load_scan(frame, clean=True)
+    except UnderclothError as exc:
+        if strict:
+            raise
+        log.warning("skipping frame %06d: %s", frame, exc)
+        return {"frame": frame, "skipped": str(exc)}, None
+    t0 = time.perf_counter()
+    reg = register_scan(seq, frame, scan, model, spec, prev, joints)
+    reg.fit.save(layout.registration(frame), units=seq.units)
+    return dict(fit_summary(reg.fit, frame, time.perf_counter() - t0), quality=reg.quality, start=reg.start,
+                cleaning={k: v for k, v in scan.cleaning.items() if v}), reg
+
+
+def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, force: bool,
+                   strict: bool) -> list[dict]:
+    """Stage 1 task: fit consecutive frames, each warm-started from the previous one; frames[0] is the
+    chunk's key frame, registered before (toolkit.tracking.register_keys), whose fit starts the chunk."""
+    seq = ref.open()
+    model, joints = cached_model(model_name), sequence_landmarks(seq, ref.spec)
+    prev = intact_fit(layout.registration(frames[0]))
+    results = []
+    for frame in frames[1:]:
+        reused = intact_fit(layout.registration(frame)) if layout.is_done(REGISTRATION, frame) and not force else None
         if reused is not None:
             prev = reused
             results.append({"frame": frame, "reused": True})
             continue
-        try:
-            scan = seq.load_scan(frame, clean=True)
-        except UnderclothError as exc:
-            if strict:
-                raise
-            log.warning("skipping frame %06d: %s", frame, exc)
-            results.append({"frame": frame, "skipped": str(exc)})
-            continue
-        t0 = time.perf_counter()
-        given = _given_joints(joints, seq.frame_index(frame)) if prev is None or every_frame else None
-        labels = None if spec["colour"] else np.full(scan.n_points, CLOTH)
-        fit = register_frame(scan, model, spec["weights"], spec["solver"], labels, previous=prev, joints=given)
-        fit.save(npz, units=seq.units)
-        results.append(dict(fit_summary(fit, frame, time.perf_counter() - t0),
-                            cleaning={k: v for k, v in scan.cleaning.items() if v}))
-        prev = fit
+        summary, reg = register_and_save(seq, frame, model, ref.spec, prev, joints, layout, strict)
+        results.append(summary)
+        prev = reg.fit if reg is not None else prev
     return results
 
 

@@ -9,8 +9,9 @@ dataset: 1 s of shortlong_hips at 60 fps, ~100k scan vertices), two figures:
 - latency: the selected frames fitted one after the other in this process, each
   warm-started from the previous one (the first cold), wall and CPU seconds per
   frame, and the mean scan-to-fit distance (T_cloth's registration error);
-- throughput: the pipeline's registration stage (chunks of `--chunk` frames,
-  `--workers` processes) on the same frames, wall seconds over frames.
+- throughput: the pipeline's registration stage (key frames, then chunks of `--chunk`
+  frames in `--workers` processes, quality and re-fits) on the same frames, wall
+  seconds over frames.
 """
 
 from __future__ import annotations
@@ -62,17 +63,16 @@ def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[di
     return rows
 
 
-def throughput(ref, frames: list[int], model_name: str, workers: int, chunk: int) -> float:
-    """Wall seconds of the pipeline's registration stage over frames (into a scratch results folder)."""
-    from toolkit.executor import chunks, run_tasks
-    from toolkit.tasks import register_chunk
+def throughput(seq, ref, frames: list[int], model_name: str, workers: int, chunk: int) -> float:
+    """Wall seconds of the pipeline's registration stage over frames (key frames, chunks, quality and
+    re-fits; into a scratch results folder)."""
     from toolkit.results import ResultsLayout
+    from toolkit.tracking import register_sequence
 
     with tempfile.TemporaryDirectory(prefix="bench_register_") as out:
         layout = ResultsLayout.of(out, ref.subject, ref.name)
         t0 = time.perf_counter()
-        run_tasks(register_chunk, [(ref, c, layout, model_name, True, True) for c in chunks(frames, chunk)],
-                  workers=workers, desc="registration")
+        register_sequence(ref, frames, seq.frames, layout, model_name, chunk, True, True, {"workers": workers})
         return time.perf_counter() - t0
 
 
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
 
         profiler = Profiler()
     rows = latency(seq, frames, model, spec, profiler)
-    wall = throughput(SequenceRef.of(seq), frames, model_name, args.workers, args.chunk)
+    wall = throughput(seq, SequenceRef.of(seq), frames, model_name, args.workers, args.chunk)
 
     warm = [r for r in rows if not r["cold"]]
     cold = [r for r in rows if r["cold"]]

@@ -4,7 +4,8 @@
 
 For every run (the --out folder of `undercloth fit`), sequence and method folder: the per-frame mean
 ground-truth-to-estimate error (mm), its median and maximum over the sequence, max / median, the
-frames above twice the median, the registration stage's seconds per frame (run.json) and the frames
+frames above twice the median, the registration stage's wall seconds per frame (run.json), the mean
+CPU seconds of a registration fit (the fits' own timings) and the frames
 the run itself names as badly fitted (run.json `tracking.bad_frames`). Errors of `registration` are
 those of the clothed template T_cloth (cloth included), of `detailed` the final naked body.
 """
@@ -21,6 +22,7 @@ def sequence_rows(label: str, out: Path, ds, methods: list[str]) -> list[dict]:
     """One row per sequence and method of one results folder: the per-frame statistics."""
     from eval.buff import evaluate_buff
     from eval.layout import MethodSource
+    from toolkit.results import REGISTRATION
 
     sources = [MethodSource(name=m, out=out, folder=m, label=label) for m in methods]
     rows = []
@@ -30,7 +32,8 @@ def sequence_rows(label: str, out: Path, ds, methods: list[str]) -> list[dict]:
         err = err[np.isfinite(err)]
         if not len(err):
             continue
-        run = _run(out / rec.subject / rec.seq / "run.json")
+        layout = sources[0].results(rec.subject, rec.seq)
+        run = layout.read_run() or {}
         med = float(np.median(err))
         seconds = run.get("timings", {}).get("registration")
         rows.append({"run": label, "sequence": f"{rec.subject}/{rec.seq}", "method": rec.method,
@@ -38,15 +41,20 @@ def sequence_rows(label: str, out: Path, ds, methods: list[str]) -> list[dict]:
                      "worst": int(frames[np.argmax(err)]), "ratio": float(err.max() / med),
                      "above_2x": frames[err > 2 * med].tolist(),
                      "s_per_frame": seconds / max(len(run.get("registered", [])), 1) if seconds else float("nan"),
+                     "cpu_per_frame": _fit_cpu(layout.method_dir(REGISTRATION)),
                      "bad_frames": run.get("tracking", {}).get("bad_frames", []),
                      "per_frame": dict(zip(frames.tolist(), err.round(2).tolist()))})
     return rows
 
 
-def _run(path: Path) -> dict:
-    import json
-
-    return json.loads(path.read_text()) if path.is_file() else {}
+def _fit_cpu(folder: Path) -> float:
+    """Mean CPU seconds of the registration fits in folder (their npz timings; scan reading not included)."""
+    cpu = []
+    for path in folder.glob("*.npz"):
+        with np.load(path) as z:
+            names = z["timing_names"].tolist()
+            cpu += [float(z["timing_values"][names.index("cpu")])] if "cpu" in names else []
+    return float(np.mean(cpu)) if cpu else float("nan")
 
 
 def markdown(rows: list[dict]) -> str:
@@ -55,11 +63,13 @@ def markdown(rows: list[dict]) -> str:
         return ", ".join(map(str, v[:8])) + (" ..." if len(v) > 8 else "") if v else "none"
 
     lines = ["| run | sequence | method | frames | median mm | mean mm | max mm (frame) | max/median | "
-             "frames > 2x median | registration s/frame | named bad |", "|---|---|---|---:|---:|---:|---:|---:|---|---:|---|"]
+             "frames > 2x median | registration s/frame | fit CPU s/frame | named bad |",
+             "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---|"]
     for r in rows:
         lines.append(f"| {r['run']} | {r['sequence']} | {r['method']} | {r['frames']} | {r['median']:.2f} | "
                      f"{r['mean']:.2f} | {r['max']:.2f} ({r['worst']}) | {r['ratio']:.2f} | "
-                     f"{len(r['above_2x'])}: {frames(r['above_2x'])} | {r['s_per_frame']:.2f} | {frames(r['bad_frames'])} |")
+                     f"{len(r['above_2x'])}: {frames(r['above_2x'])} | {r['s_per_frame']:.2f} | {r['cpu_per_frame']:.2f} | "
+                     f"{frames(r['bad_frames'])} |")
     return "\n".join(lines)
 
 
