@@ -22,7 +22,7 @@ from toolkit.datasets import SequenceRef
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import register_frame
 from toolkit.results import ResultsLayout
-from toolkit.tasks import cached_model, frame_labels
+from toolkit.tasks import cached_model, cleaned_scan, frame_labels
 
 BASELINES = ("naive", "visible_skin")
 
@@ -61,7 +61,7 @@ def baseline_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, 
         if (layout.is_done(which, frame) and not force) or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
-        scan = None if which == "naive" and spec["colour"] else seq.load_scan(frame, clean=True)
+        scan = None if which == "naive" and spec["colour"] else cleaned_scan(seq, layout, frame)
         if which == "naive":
             fit = fit_naive(scan, model, spec, reg)
         else:

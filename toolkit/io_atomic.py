@@ -53,11 +53,11 @@ def write_json(path: str | Path, obj) -> None:
         Path(tmp).write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
 
 
-def write_npz(path: str | Path, **arrays) -> None:
-    """Write arrays to a compressed npz, atomically."""
+def write_npz(path: str | Path, compressed: bool = True, **arrays) -> None:
+    """Write arrays to an npz (compressed unless told otherwise), atomically."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+            (np.savez_compressed if compressed else np.savez)(fh, **arrays)
 
 
 def write_npy(path: str | Path, array: np.ndarray) -> None:

@@ -5,6 +5,7 @@
       registration/<seq>.<NNNNNN>.npz/.ply    labels/labels.<NNNNNN>.npy, vertex_labels.<NNNNNN>.npy, ...
       fusion/fusion_scan.ply, fusion_mesh.npz  fusion/<seq>.<NNNNNN>.ply
       detailed/<seq>.<NNNNNN>.npz/.ply         naive/, visible_skin/, any other method folder
+      scans/<seq>.<NNNNNN>.npz                 each scan cleaned once for all stages
 
 `ResultsLayout` names each of these paths; nothing else builds them.
 """
@@ -20,8 +21,8 @@ from toolkit.errors import UnderclothError
 from toolkit.io_atomic import write_json
 
 FRAME_DIGITS = 6
-REGISTRATION, LABELS, FUSION, DETAILED = "registration", "labels", "fusion", "detailed"
-NOT_BODIES = (REGISTRATION, LABELS)  # folders of a sequence that hold no per-frame bodies of a method
+REGISTRATION, LABELS, FUSION, DETAILED, SCANS = "registration", "labels", "fusion", "detailed", "scans"
+NOT_BODIES = (REGISTRATION, LABELS, SCANS)  # folders of a sequence that hold no per-frame bodies of a method
 
 
 def frame_name(seq: str, frame: int, ext: str = "ply") -> str:
@@ -79,6 +80,10 @@ class ResultsLayout:
     def posed_fusion(self, frame: int) -> Path:
         """T_Fu posed in the frame (.ply)."""
         return self.frame_file(FUSION, frame, "ply")
+
+    def cleaned_scan(self, frame: int) -> Path:
+        """The frame's scan as the stages fit it, read and cleaned once (toolkit.scan.cache; .npz)."""
+        return self.frame_file(SCANS, frame, "npz")
 
     def is_done(self, method: str, frame: int) -> bool:
         """Whether a frame's fit of a stage or baseline is complete (its .npz and .ply both written)."""

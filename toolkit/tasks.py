@@ -35,6 +35,7 @@ from toolkit.geometry import mesh_edges
 from toolkit.io_atomic import write_npy
 from toolkit.results import DETAILED, REGISTRATION, ResultsLayout
 from toolkit.scan import Scan, write_ply
+from toolkit.scan.cache import cached_clean_scan
 from toolkit.segment.prior import semantic_prior
 from toolkit.segment.sequence import segment_and_write, sequence_appearance, sequence_geometry
 
@@ -81,6 +82,13 @@ def intact_fit(path) -> FrameFit | None:
     except UnderclothError as exc:
         log.warning("%s; redoing it", exc)
         return None
+
+
+def cleaned_scan(seq, layout: ResultsLayout, frame: int) -> Scan:
+    """The frame's scan read and cleaned with the spec's `cleaning:` settings, once for all stages (kept in
+    the results layout)."""
+    return cached_clean_scan(seq.scan_path(frame), layout.cleaned_scan(frame), seq.units,
+                             seq.dataset.spec["cleaning"])
 
 
 def _given_joints(joints: np.ndarray | None, row: int) -> np.ndarray | None:
@@ -135,7 +143,7 @@ def register_and_save(seq, frame: int, model, spec: dict, prev: FrameFit | None,
     """Register one frame from prev (register_scan) and write it: (its summary for run.json, the
     registration), or (a 'skipped' summary, None) when its scan cannot be read (an error with strict)."""
     try:
-        scan = seq.load_scan(frame, clean=True)
+        scan = cleaned_scan(seq, layout, frame)
     except UnderclothError as exc:
         if strict:
             raise
@@ -197,7 +205,7 @@ def _fusion_scan(seq, frames: list[int], layout: ResultsLayout, model, all_cloth
     for frame in frames:
         reg = FrameFit.load(layout.registration(frame))
         betas.append(reg.beta)
-        scan = seq.load_scan(frame, clean=True)
+        scan = cleaned_scan(seq, layout, frame)
         posed = pose_body(model, reg.pose, reg.trans, reg.beta, reg.T_Est)
         labels = frame_labels(layout, frame, scan, all_cloth)
         part = thin(FusionScan(scan.points, scan.normals, labels, scan.colors, np.full(scan.n_points, frame)),
@@ -252,7 +260,7 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
         reg = FrameFit.load(reg_path)
         beta = fu.beta if fu is not None else reg.beta
         template = fu.T_Est if fu is not None else model.rest_shape(reg.beta)
-        scan = seq.load_scan(frame, clean=True)
+        scan = cleaned_scan(seq, layout, frame)
         labels = frame_labels(layout, frame, scan, all_cloth)
         t0 = time.perf_counter()
         given = None if joints is None else joints[seq.frame_index(frame)]

@@ -27,7 +27,7 @@ from functools import partial
 
 import numpy as np
 
-from toolkit.body.lbs import Posed, pose_body, skew
+from toolkit.body.lbs import Posed, angle_terms, pose_body, skew
 from toolkit.body.model import BodyModel
 
 
@@ -72,12 +72,7 @@ class BodyJacobian:
 
 def left_jacobian_so3(r: np.ndarray) -> np.ndarray:
     """Left Jacobians (K, 3, 3) of SO(3) at axis-angle vectors r (K, 3): exp(r + d) ~ exp([Jl d]) exp(r); exact near 0."""
-    r = np.asarray(r, dtype=np.float64).reshape(-1, 3)
-    theta2 = np.einsum("ki,ki->k", r, r)
-    theta = np.sqrt(theta2)
-    small = theta < 1e-3
-    safe = np.where(small, 1.0, theta)
-    b = np.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - np.cos(safe)) / safe**2)
+    r, theta2, small, safe, b = angle_terms(r, 1e-3)
     c = np.where(small, 1 / 6 - theta2 / 120 + theta2**2 / 5040, (safe - np.sin(safe)) / safe**3)
     K = skew(r)
     return np.eye(3) + b[:, None, None] * K + c[:, None, None] * (K @ K)

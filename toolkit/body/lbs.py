@@ -18,16 +18,23 @@ from toolkit.body.model import BodyModel
 _SMALL = 1e-8
 
 
-def rodrigues(r: np.ndarray) -> np.ndarray:
-    """Rotation matrices (K, 3, 3) from axis-angle vectors r (K, 3); exact near zero."""
+def angle_terms(r: np.ndarray, small_angle: float):
+    """Axis-angle vectors r (K, 3) as float64, their squared angles theta^2 (K,), the mask (K,) of angles
+    below small_angle, the angles with 1 where small (safe to divide by) and b = (1 - cos t) / t^2 (K,),
+    Taylor-expanded where small: (r, theta2, small, safe, b)."""
     r = np.asarray(r, dtype=np.float64).reshape(-1, 3)
     theta2 = np.einsum("ki,ki->k", r, r)
     theta = np.sqrt(theta2)
-    small = theta < 1e-4
+    small = theta < small_angle
     safe = np.where(small, 1.0, theta)
-    # a = sin(t)/t, b = (1 - cos t)/t^2, Taylor-expanded near 0
-    a = np.where(small, 1 - theta2 / 6 + theta2**2 / 120, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - np.cos(safe)) / safe**2)
+    return r, theta2, small, safe, b
+
+
+def rodrigues(r: np.ndarray) -> np.ndarray:
+    """Rotation matrices (K, 3, 3) from axis-angle vectors r (K, 3); exact near zero."""
+    r, theta2, small, safe, b = angle_terms(r, 1e-4)
+    a = np.where(small, 1 - theta2 / 6 + theta2**2 / 120, np.sin(safe) / safe)  # sin(t)/t
     K = skew(r)
     eye = np.broadcast_to(np.eye(3), K.shape)
     return eye + a[:, None, None] * K + b[:, None, None] * (K @ K)
