@@ -25,6 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UnderclothError
+from toolkit.fusion import sample_frames
+from toolkit.scan import read_clean_scan, read_mesh, read_scan
+from toolkit.scan.io import UNIT_SCALE, infer_units
 from toolkit.specs import load_spec
 
 log = logging.getLogger(__name__)
@@ -79,8 +82,6 @@ def _read_json(path: Path) -> dict:
 
 def _check_meta(meta: dict, path: Path) -> dict:
     """Check the keys of dataset.json this module reads; other keys are kept as they are."""
-    from toolkit.scan.io import UNIT_SCALE
-
     def fail(key, problem):
         raise UnderclothError(f"{path}: key '{key}': {problem}")
 
@@ -188,9 +189,6 @@ class Dataset:
     def units(self) -> str:
         """Units of the files: given, dataset.json, else inferred (and logged) from the first scan."""
         if self._units is None:
-            from toolkit.scan import read_mesh
-            from toolkit.scan.io import infer_units
-
             first = self.sequences()[0]
             path = first.scan_path(first.frames[0])
             self._units = infer_units(read_mesh(path, require_faces=False)[0], path)
@@ -199,8 +197,6 @@ class Dataset:
     @property
     def scale(self) -> float:
         """Factor from file units to metres."""
-        from toolkit.scan.io import UNIT_SCALE
-
         return UNIT_SCALE[self.units]
 
     @property
@@ -326,8 +322,6 @@ class Sequence:
 
     def frames_every(self, period_s: float) -> list[int]:
         """The first frame of each `period_s`-long window from the first frame (fusion sampling)."""
-        from toolkit.fusion import sample_frames
-
         return sample_frames(self.frames, self.fps, period_s)
 
     def scan_path(self, frame: int) -> Path:
@@ -337,8 +331,6 @@ class Sequence:
     def load_scan(self, frame: int, clean: bool = False):
         """The frame's `Scan` in metres; with clean, cleaned with the spec's `cleaning:` settings
         (`read_clean_scan`; scan.source_index maps to the file, scan.cleaning counts the removals)."""
-        from toolkit.scan import read_clean_scan, read_scan
-
         if clean:
             return read_clean_scan(self.scan_path(frame), self.units, self.dataset.spec["cleaning"])[0]
         return read_scan(self.scan_path(frame), units=self.units)
@@ -415,8 +407,6 @@ def _mesh_file(folder: Path | None, stem: str) -> Path | None:
 
 def _mesh_in_metres(path: Path | None, scale: float) -> tuple[np.ndarray, np.ndarray] | None:
     """(V (N, 3) metres, F (F, 3)) of a mesh file, or None for no file."""
-    from toolkit.scan import read_mesh
-
     if path is None:
         return None
     V, F = read_mesh(path)

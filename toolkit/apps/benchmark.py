@@ -20,8 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from eval.report import run_eval
 from toolkit.io_atomic import atomic_path
+from toolkit.pipeline import FitOptions, fit_path, run_baselines
 from toolkit.results import REGISTRATION, ResultsLayout
+from toolkit.synth.generate import SynthConfig, generate
 
 METHOD_ROWS = ["naive", "visible_skin", "all_cloth/detailed", "fusion", "detailed"]
 OUT_OF_MODEL_ROWS = ["naive", "registration", "all_cloth/detailed", "fusion", "detailed"]
@@ -57,8 +60,6 @@ FULL = Plan(subjects=2, buff_garments=("shortlong", "shortshort"),
 
 def _generate(root: Path, kind: str, plan: Plan, garments, actions, seed: int,
               subject_model: str = "in_model") -> None:
-    from toolkit.synth.generate import SynthConfig, generate
-
     if (root / "dataset.json").is_file():
         return
     print(f"generating {kind}-like data ({subject_model} subjects) in {root} ...")
@@ -112,9 +113,6 @@ def ordering_check(results_json: Path) -> list[str]:
 def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, scheduler: str = "local",
                   resolution: int | None = None, seed: int = 0) -> Path:
     """Run the whole benchmark into `out` and return the path of its report.md."""
-    from eval.report import run_eval
-    from toolkit.pipeline import FitOptions, fit_path, run_baselines
-
     plan = QUICK if quick else FULL
     if resolution:
         plan = Plan(**{**plan.__dict__, "resolution": resolution})

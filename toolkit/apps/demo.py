@@ -11,6 +11,10 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from eval.report import run_eval
+from toolkit.pipeline import FitOptions, fit_path, run_baselines
+from toolkit.synth.generate import SynthConfig, generate
+
 log = logging.getLogger(__name__)
 
 
@@ -27,10 +31,6 @@ def first_table(markdown: str) -> str:
 def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", resolution: int = 100_000,
              workers: int = 2, seed: int = 0) -> Path:
     """Generate (or reuse) `<out>/data`, fit into `<out>/results`, report into `<out>/report`."""
-    from eval.report import run_eval
-    from toolkit.pipeline import FitOptions, fit_path, run_baselines
-    from toolkit.synth.generate import SynthConfig, generate
-
     out = Path(out)
     data, results, report = out / "data", out / "results", out / "report"
     if not (data / "dataset.json").is_file():

@@ -1,13 +1,13 @@
-"""The objective of one frame's fit, each energy term assembled next to its weighting (paper Sec. 4.1).
+"""The single-frame objective (paper Sec. 4.1, supplementary 1.2), each term assembled next to its weighting.
 
     E(theta, beta, T_Est) = l_skin E_skin + l_outside E_outside + l_fit E_fit + l_cpl E_cpl + l_prior E_prior
 
-- E_skin (eq. 2): skin-labelled scan points to the body surface, Geman-McClure robust, normal-gated;
+- E_skin: skin-labelled scan points to the body surface, Geman-McClure robust, normal-gated;
   in the globals stage also body vertices to the skin points (the reverse term, a convergence aid).
-- E_outside (eq. 3): body vertices outside the cloth-labelled scan pushed back inside.
-- E_fit (eq. 4): body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
+- E_outside: body vertices outside the cloth-labelled scan pushed back inside.
+- E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
-- E_cpl (eq. 5): T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
+- E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
   stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`).
 - E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I).
 - With given landmarks (init_joints.npz) and weights.joints > 0, the joints term.

@@ -6,8 +6,8 @@ the caller) and the spec's `solver:` settings; they differ in what is held and w
 
 - `register_frame` (Sec. 4.1, stage 1): T_cloth^k and theta_k on scan k, pose free, from the previous frame
   or given joints or an automatic alignment;
-- `fit_fusion_mesh` (Sec. 4.3, eq. 9): T_Fu and beta on the canonical fusion scan, pose held at zero;
-- `refine_frame` (Sec. 4.4): the detailed T_Est^k from T_Fu, beta held, the registration's pose held.
+- `fit_fusion_mesh` (Sec. 4.2, stage 4): T_Fu and beta on the canonical fusion scan, pose held at zero;
+- `refine_frame` (Sec. 4.3, stage 5): the detailed T_Est^k from T_Fu, beta held, the registration's pose held.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from toolkit.scan import Scan
 
 def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, labels: np.ndarray | None = None,
                    previous: FrameFit | None = None, joints: np.ndarray | None = None, seed: int = 0) -> FrameFit:
-    """Stage 1: the clothed template T_cloth^k and pose theta_k fitted to one scan (metres): the full
+    """Stage 1 (Sec. 4.1, every point skin for textured scans): the clothed template T_cloth^k and pose theta_k fitted to one scan (metres): the full
     objective with pose, translation, beta and T_Est free. labels (P,) per scan point (0 skin, else cloth;
     None = all skin, as textured scans are registered); previous: the previous frame's fit (warm start);
     joints (J, 3) given landmarks (NaN = unknown) to start from instead, also held by a landmark term of
@@ -40,7 +40,7 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
 
 def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
                     beta: np.ndarray, seed: int = 0) -> FrameFit:
-    """Stage 4 (eq. 9): the fusion mesh T_Fu and shape beta fitted to the canonical fusion scan (all sampled
+    """Stage 4 (Sec. 4.2): the fusion mesh T_Fu and shape beta fitted to the canonical fusion scan (all sampled
     frames unposed into the zero pose, labels (P,) per point), pose and translation held at zero, from
     beta (B,) (the registrations' mean shape) and T_Est = M(beta, 0)."""
     with solver_threads(settings):
@@ -56,7 +56,7 @@ def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, wei
 def refine_frame(scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
                  registration: FrameFit, template: np.ndarray, beta: np.ndarray, free_pose: bool = False,
                  joints: np.ndarray | None = None, seed: int = 0) -> FrameFit:
-    """Stage 5: the detailed body T_Est^k of one frame, from the template T_Fu (N, 3) with shape beta (B,)
+    """Stage 5 (Sec. 4.3, l_skin x 10 on BUFF): the detailed body T_Est^k of one frame, from the template T_Fu (N, 3) with shape beta (B,)
     held, posed with the registration's theta_k (held, unless free_pose: untextured scans, whose
     registration had no skin to align to, then held by the given joints (J, 3) if any). The caller
     multiplies l_skin by the spec's refine.skin_factor, so the detail follows the skin closely."""

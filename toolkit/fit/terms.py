@@ -25,6 +25,7 @@ import scipy.sparse as sp
 
 from toolkit.body.jacobians import BodyJacobian, body_jacobian
 from toolkit.body.model import BodyModel
+from toolkit.geometry import MeshQuery, PointIndex, outside_mask
 
 
 class TermLin:
@@ -159,8 +160,6 @@ def skin_term(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, weight:
     """E_skin: lambda / S sum_s rho(dist(p_s, body surface)) over skin scan points (S, 3), Geman-McClure
     (sigma metres), point-to-surface via the closest point, linearised by IRLS on its tangent plane.
     With point_normals (S, 3), points whose normal and the body's differ (dot <= min_dot) are outliers."""
-    from toolkit.geometry import MeshQuery
-
     cl = MeshQuery(body.vertices, faces).closest(points)
     rho, w_irls = geman_mcclure(cl.dist / unit, sigma / unit)
     rho, w_irls = _normal_gate(rho, w_irls, point_normals, cl.normal, min_dot, sigma / unit)
@@ -178,8 +177,6 @@ def skin_vertex_term(body: BodyJacobian, vertex_normals: np.ndarray, points: np.
     """E_skin on a vertex subset (no faces): skin scan points (S, 3) to the tangent plane of their nearest
     body vertex (vertex_normals (N, 3) posed, unit), Geman-McClure, lambda / S; the fast stand-in of
     skin_term used while only the globals move."""
-    from toolkit.geometry import PointIndex
-
     _, idx = PointIndex(body.vertices).nearest(points)
     d = np.einsum("ic,ic->i", vertex_normals[idx], body.vertices[idx] - points) / unit
     rho, w_irls = geman_mcclure(d, sigma / unit)
@@ -226,8 +223,6 @@ def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cl
     is cloth (N,) bool: outside (normal side) vertices get w_outside / N d^2, inside ones
     w_fit / N fit_w (N,) rho(d), d the distance to the scan's tangent plane, rho(d) = d^2 or, with
     fit_sigma (metres), Geman-McClure (IRLS), so that cloth far from the body pulls little."""
-    from toolkit.geometry import outside_mask
-
     n = len(targets)
     v = body.vertices
     out = outside_mask(v, targets, normals)

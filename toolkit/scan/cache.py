@@ -37,8 +37,8 @@ def cache_key(path: Path, units: str, settings: dict) -> str:
                        "code": _code_hash()}, sort_keys=True)
 
 
-def _read(cache: Path, key: str) -> Scan | None:
-    """The cached scan when the file exists and holds `key`, else None."""
+def _read(path: Path, cache: Path, units: str, key: str) -> Scan | None:
+    """The cached scan of the scan file `path` in `units` when `cache` exists and holds `key`, else None."""
     try:
         with np.load(cache, allow_pickle=False) as z:
             if str(z["key"]) != key:
@@ -47,8 +47,8 @@ def _read(cache: Path, key: str) -> Scan | None:
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None
     return Scan(points=d["points"], faces=d["faces"] if d["faces"].size else None, normals=d["normals"],
-                colors=d["colors"] if d["colors"].size else None, path=str(d["source_path"]),
-                units=str(d["units"]), source_index=d["source_index"],
+                colors=d["colors"] if d["colors"].size else None, path=str(path), units=units,
+                source_index=d["source_index"],
                 cleaning=dict(zip(d["cleaning_names"].tolist(), map(int, d["cleaning_counts"]))))
 
 
@@ -57,14 +57,14 @@ def cached_clean_scan(path: str | Path, cache: str | Path, units: str, settings:
     file, units, settings and code, else cleaned and written there."""
     path, cache = Path(path), Path(cache)
     key = cache_key(path, units, settings)
-    scan = _read(cache, key)
+    scan = _read(path, cache, units, key)
     if scan is None:
         scan = read_clean_scan(path, units, settings)[0]
         names = list(scan.cleaning)
         write_npz(cache, compressed=False, key=np.array(key), points=scan.points,
                   faces=np.zeros((0, 3), np.int64) if scan.faces is None else scan.faces, normals=scan.normals,
-                  colors=np.zeros((0, 3)) if scan.colors is None else scan.colors, source_path=np.array(scan.path),
-                  units=np.array(scan.units), source_index=scan.source_index,
+                  colors=np.zeros((0, 3)) if scan.colors is None else scan.colors,
+                  source_index=scan.source_index,
                   cleaning_names=np.array(names, dtype=str),
                   cleaning_counts=np.array([scan.cleaning[k] for k in names], dtype=np.int64))
     return scan

@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from toolkit.geometry import PointIndex, mesh_edges
 from toolkit.segment.appearance import UPPER, Appearance
 from toolkit.segment.mrf import MRFResult, alpha_expansion
 
@@ -57,8 +58,6 @@ def vertex_unary(point_costs: np.ndarray, nearest: np.ndarray, n_vertices: int) 
 
 def frame_data(scan, template_vertices: np.ndarray, appearance: Appearance, k: int = 1) -> FrameData:
     """Colour costs and nearest template vertices of the scan's points with finite position and colour."""
-    from toolkit.geometry import PointIndex
-
     valid = np.isfinite(scan.points).all(1) & np.isfinite(scan.colors).all(1)
     _, knn = PointIndex(template_vertices).nearest(scan.points[valid], k=max(int(k), 1))
     return FrameData(valid, appearance.class_costs(scan.colors[valid]), knn.reshape(knn.shape[0], -1))
@@ -103,8 +102,6 @@ def segment_frame(scan, template_vertices: np.ndarray, faces: np.ndarray, appear
     (1); a missing colour is warned about, not an error (INRIA data). Points
     with a non-finite position or colour take no part and are labelled cloth.
     """
-    from toolkit.geometry import mesh_edges
-
     n = template_vertices.shape[0]
     P = scan.points.shape[0]
     if all_cloth or scan.colors is None or appearance is None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit.body.parts import part_labels, semantic_groups
 from toolkit.segment.appearance import LOWER, SKIN, UPPER
 
 N_CLASSES = 4
@@ -43,8 +44,6 @@ def semantic_prior(model, spec: dict) -> np.ndarray:
 
     spec: the data spec's `segmentation` section (keys `prefer`, `forbid`).
     """
-    from toolkit.body.parts import part_labels, semantic_groups
-
     parts = part_labels(model)
     waist_ids = [model.joint_names.index(j) for j in WAIST_JOINTS if j in model.joint_names]
     waist = np.isin(parts, waist_ids)

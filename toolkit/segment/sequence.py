@@ -22,20 +22,23 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from toolkit.body.parts import semantic_groups
 from toolkit.errors import UnderclothError
+from toolkit.geometry import mesh_edges
 from toolkit.io_atomic import write_json, write_npy
+from toolkit.render import label_colors, label_legend, render_mesh, save_panels
 from toolkit.results import REGISTRATION, ResultsLayout
-from toolkit.segment.appearance import CLASS_NAMES, Appearance, fit_appearance
+from toolkit.scan import read_mesh
+from toolkit.segment.appearance import CLASS_NAMES, Appearance, fit_appearance, load_appearance
 from toolkit.segment.frame import segment_frame
 from toolkit.segment.geometric import SequenceGeometry, combine_frames, frame_geometry, segment_geometric
+from toolkit.segment.prior import semantic_prior
 
 log = logging.getLogger(__name__)
 
 
 def registered_template(fits: ResultsLayout, frame: int, n_vertices: int, scale: float) -> np.ndarray:
     """Vertices (N, 3) in metres of the frame's registered template (its registration .ply)."""
-    from toolkit.scan import read_mesh
-
     path = fits.registration(frame, "ply")
     if not path.is_file():
         raise UnderclothError(f"{path}: no registered template for frame {frame:06d}; run the registration stage "
@@ -51,8 +54,6 @@ def preview(path: Path, V: np.ndarray, F: np.ndarray, vertex_labels: np.ndarray,
             point_labels: np.ndarray | None = None) -> None:
     """Write a PNG of the template V (N, 3), F coloured by vertex_labels (N,), front and back, and beside it
     the scan (when it is a mesh) in its own colours and coloured by point_labels (P,), with a label legend."""
-    from toolkit.render import label_colors, label_legend, render_mesh, save_panels
-
     panels = [(f"registered template\nlabels, {v}", render_mesh(V, F, label_colors(vertex_labels), size=480, view=v))
               for v in ("front", "back")]
     if scan is not None and scan.faces is not None and point_labels is not None:
@@ -65,9 +66,6 @@ def sequence_appearance(seq, fits: ResultsLayout, out: ResultsLayout, model, spe
                         frame: int) -> Appearance | None:
     """The colour model of a sequence: `out`'s appearance.npz if it exists, else fitted on `frame`
     (the first frame) and saved there; None when the scans have no colour."""
-    from toolkit.body.parts import semantic_groups
-    from toolkit.segment.appearance import load_appearance
-
     path = out.appearance
     if path.is_file():
         return load_appearance(path)
@@ -134,9 +132,6 @@ def segment_sequence(seq, fits: ResultsLayout, out: ResultsLayout, model, spec: 
     warning (an error when none has one). The appearance model is fitted on
     the first frame segmented. Returns the summary written to `segment.json`.
     """
-    from toolkit.geometry import mesh_edges
-    from toolkit.segment.prior import semantic_prior
-
     frames = list(seq.frames if frames is None else frames)
     have = [f for f in frames if fits.registration(f, "ply").is_file()]
     if not have:
