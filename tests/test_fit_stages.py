@@ -6,7 +6,7 @@ import copy
 import numpy as np
 import pytest
 
-from eval.bench.bm_fit import sample_surface, surface_error, synthetic_frame
+from eval.bench.bm_fit import point_distances, sample_surface, synthetic_frame
 from toolkit.body.lbs import pose_body
 from toolkit.body.model import MODELS_DIR, load_model
 from toolkit.errors import UnderclothError
@@ -31,7 +31,7 @@ def model():
 def test_naked_scan_is_recovered(model):
     frame = synthetic_frame(model, np.random.default_rng(2), 6000, yaw=0.7)
     fit = register_frame(frame.scan, model, W, S)
-    err = surface_error(frame.body, fit.vertices, model.f)
+    err = point_distances(frame.body, fit.vertices, model.f)
     assert err.mean() < 2e-3
     assert fit.energies["total"] > 0 and fit.iterations > 0
     assert np.isclose(fit.pose[0, 1], 0.7, atol=0.1)
@@ -42,8 +42,8 @@ def test_clothed_scan_with_labels_beats_naive_fit(model):
     frame = synthetic_frame(model, np.random.default_rng(7), 8000, clothed=True, yaw=-0.3, pose_scale=0.1)
     fit = register_frame(frame.scan, model, W, S, frame.labels)
     naive = register_frame(frame.scan, model, W, dict(S, iterations_free=0))
-    e_fit = surface_error(frame.body, fit.vertices, model.f).mean()
-    e_naive = surface_error(frame.body, naive.vertices, model.f).mean()
+    e_fit = point_distances(frame.body, fit.vertices, model.f).mean()
+    e_naive = point_distances(frame.body, naive.vertices, model.f).mean()
     assert e_fit < 0.8 * e_naive
     assert fit.energies["outside"] >= 0 and fit.energies["fit"] > 0
 
@@ -53,7 +53,7 @@ def test_warm_start_and_save_load(model, tmp_path):
     first = register_frame(frame.scan, model, W, S)
     again = register_frame(frame.scan, model, W, S, previous=first)
     assert again.iterations < first.iterations
-    assert surface_error(frame.body, again.vertices, model.f).mean() < 3e-3
+    assert point_distances(frame.body, again.vertices, model.f).mean() < 3e-3
     path = tmp_path / "fit.npz"
     again.save(path, units="mm")
     assert path.with_suffix(".ply").exists()
@@ -72,7 +72,7 @@ def test_fusion_mesh_fits_shape_in_the_zero_pose(model):
     scan = Scan(points=pts, faces=None, normals=face_normals(V, model.f)[face])
     fit = fit_fusion_mesh(scan, model, np.zeros(len(pts), dtype=int), W, S, beta=np.zeros(model.n_betas))
     assert np.allclose(fit.pose, 0) and np.allclose(fit.trans, 0)
-    assert surface_error(V, fit.vertices, model.f).mean() < 2e-3
+    assert point_distances(V, fit.vertices, model.f).mean() < 2e-3
 
 
 def test_bad_labels_raise(model):
@@ -90,8 +90,8 @@ def test_refinement_keeps_pose_and_shape(model):
     assert np.array_equal(again.pose, first.pose) and np.array_equal(again.trans, first.trans)
     assert np.array_equal(again.beta, first.beta) and not np.allclose(again.T_Est, first.T_Est)
     # the clothed registration is too fat; the labelled refinement moves it towards the body
-    e_first = surface_error(frame.body, first.vertices, model.f).mean()
-    assert surface_error(frame.body, again.vertices, model.f).mean() < e_first
+    e_first = point_distances(frame.body, first.vertices, model.f).mean()
+    assert point_distances(frame.body, again.vertices, model.f).mean() < e_first
     free = refine_frame(frame.scan, model, frame.labels, W, S, first, first.T_Est, first.beta, free_pose=True)
     assert not np.array_equal(free.pose, first.pose) and np.array_equal(free.beta, first.beta)
 

@@ -91,14 +91,14 @@ def model():
 
 
 def _fit_error(path, frame, model):
-    from eval.bench.bm_fit import surface_error
+    from eval.bench.bm_fit import point_distances
     from toolkit.fit.stages import register_frame
     from toolkit.specs import load_spec
 
     spec = load_spec("buff")
     scan, counts = read_clean_scan(path)
     fit = register_frame(scan, model, spec["weights"], spec["solver"])
-    return surface_error(frame.body, fit.vertices, model.f).mean(), fit, counts
+    return point_distances(frame.body, fit.vertices, model.f).mean(), fit, counts
 
 
 def test_point_cloud_with_floor_and_outliers_fitted_like_the_clean_cloud(model, tmp_path):

@@ -36,12 +36,11 @@ from toolkit.io_atomic import write_npy
 from toolkit.results import DETAILED, REGISTRATION, ResultsLayout
 from toolkit.scan import Scan, write_ply
 from toolkit.scan.cache import cached_clean_scan
+from toolkit.segment.frame import CLOTH
 from toolkit.segment.prior import semantic_prior
 from toolkit.segment.sequence import segment_and_write, sequence_appearance, sequence_geometry
 
 log = logging.getLogger(__name__)
-
-CLOTH = 1
 
 
 @lru_cache(maxsize=4)

@@ -111,7 +111,7 @@ def synthetic_frame(model: BodyModel, rng: np.random.Generator, n_points: int = 
     return SyntheticFrame(scan=scan, labels=labels, body=body, pose=pose, trans=trans, beta=beta)
 
 
-def surface_error(points: np.ndarray, V: np.ndarray, F: np.ndarray, signed: bool = False) -> np.ndarray:
+def point_distances(points: np.ndarray, V: np.ndarray, F: np.ndarray, signed: bool = False) -> np.ndarray:
     """(P,) distances from points (P, 3) to the mesh (V, F); signed: negative where a point is outside
     the mesh (on its normals' side), i.e. positive where the mesh is too fat at a ground-truth point."""
     from toolkit.geometry import MeshQuery
@@ -133,10 +133,10 @@ def run_case(model: BodyModel, case: str, frame: SyntheticFrame, weights: dict, 
     t0, c0 = time.perf_counter(), time.process_time()
     fit = register_frame(frame.scan, model, weights, settings, labels)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
-    err = surface_error(frame.body, fit.vertices, model.f, signed=True)
+    err = point_distances(frame.body, fit.vertices, model.f, signed=True)
     out = {"time_s": dt, "cpu_s": dc, "iterations": fit.iterations,
            "body_mm": 1e3 * float(np.abs(err).mean()), "signed_mm": 1e3 * float(err.mean()),
-           "scan_mm": 1e3 * float(surface_error(frame.scan.points, fit.vertices, model.f).mean()),
+           "scan_mm": 1e3 * float(point_distances(frame.scan.points, fit.vertices, model.f).mean()),
            "timings": fit.timings}
     return out
 

@@ -40,7 +40,7 @@ def ensure_data(root: Path, seconds: float = 1.0) -> Path:
 
 def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[dict]:
     """Fit frames (list of frame numbers) in order, warm-started: per frame wall, CPU and scan-to-fit (mm)."""
-    from eval.bench.bm_fit import surface_error
+    from eval.bench.bm_fit import point_distances
     from toolkit.fit.stages import register_frame
 
     rows, prev = [], None
@@ -53,7 +53,7 @@ def latency(seq, frames: list[int], model, spec: dict, profiler=None) -> list[di
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if profiler is not None:
             profiler.stop()
-        s2f = 1e3 * float(surface_error(scan.points, fit.vertices, model.f).mean())
+        s2f = 1e3 * float(point_distances(scan.points, fit.vertices, model.f).mean())
         rows.append({"frame": frame, "wall": wall, "cpu": cpu, "scan_mm": s2f, "cold": prev is None,
                      "evaluations": fit.iterations})
         print(f"frame {frame:06d} {'cold' if prev is None else 'warm'} {wall:5.2f} s ({cpu:5.2f} s CPU) "

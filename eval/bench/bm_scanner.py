@@ -100,7 +100,7 @@ def make_variants(V: np.ndarray, F: np.ndarray, colors, scale: float, n_dense: i
 def fit_variant(path: Path, model, spec: dict, body: np.ndarray, clean_points: np.ndarray, rigid) -> dict:
     """Read, clean and cold-fit one variant file; errors (mm) against the ground-truth body (N, 3) and
     the clean scan's points (P, 3), both moved by `rigid` when the variant was."""
-    from eval.bench.bm_fit import surface_error
+    from eval.bench.bm_fit import point_distances
     from toolkit.fit.stages import register_frame
     from toolkit.scan import read_clean_scan
 
@@ -114,8 +114,8 @@ def fit_variant(path: Path, model, spec: dict, body: np.ndarray, clean_points: n
         R, pivot, shift = rigid
         body = (body - pivot) @ R.T + pivot + shift
         clean_points = (clean_points - pivot) @ R.T + pivot + shift
-    return {"gt_mm": 1e3 * float(surface_error(body, fit.vertices, model.f).mean()),
-            "scan_mm": 1e3 * float(surface_error(clean_points, fit.vertices, model.f).mean()),
+    return {"gt_mm": 1e3 * float(point_distances(body, fit.vertices, model.f).mean()),
+            "scan_mm": 1e3 * float(point_distances(clean_points, fit.vertices, model.f).mean()),
             "read_s": t_read, "fit_s": t_fit, "points": scan.n_points,
             "removed": {k: v for k, v in counts.items() if v}}
 
