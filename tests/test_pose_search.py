@@ -84,7 +84,7 @@ def test_search_keeps_elbows_and_knees_within_limits(model, spec):
 def family_errors(model, spec):
     """Each pose family cold-started once (facing a random way, a random shape) from a point cloud of 8000
     points (no faces, normals estimated from the points): mean ground-truth-to-estimate error in mm."""
-    from eval.bench.bm_fit import surface_error
+    from eval.bench.bm_fit import point_distances
     from toolkit.fit.stages import register_frame
     from toolkit.scan import Scan
     from toolkit.scan.normals import estimate_point_normals
@@ -96,7 +96,7 @@ def family_errors(model, spec):
         points, V = _cloud(model, family_pose(family, rng, model.rest_joints(beta)), 8000, rng, beta)
         scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
         fit = register_frame(scan, model, spec["weights"], spec["solver"])
-        out[family] = 1e3 * float(surface_error(V, fit.vertices, model.f).mean())
+        out[family] = 1e3 * float(point_distances(V, fit.vertices, model.f).mean())
     return out
 
 

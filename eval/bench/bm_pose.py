@@ -48,7 +48,7 @@ def ensure_library(root: Path, frames: int, resolution: int) -> Path:
 
 def cold_fit(root: str, subject: str, sequence: str, frame: int, model_name: str | None, spec_name: str) -> dict:
     """Fit one frame from a cold start: its error (mm), wall and CPU seconds, init seconds."""
-    from eval.bench.bm_fit import surface_error
+    from eval.bench.bm_fit import point_distances
     from toolkit.body.model import load_model
     from toolkit.datasets import Dataset
     from toolkit.fit.stages import register_frame
@@ -67,7 +67,7 @@ def cold_fit(root: str, subject: str, sequence: str, frame: int, model_name: str
     fit = register_frame(scan, model, spec["weights"], spec["solver"], labels)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     gt_V, _ = seq.gt_body(frame)
-    err = 1e3 * float(surface_error(gt_V, fit.vertices, model.f).mean())
+    err = 1e3 * float(point_distances(gt_V, fit.vertices, model.f).mean())
     return {"subject": subject, "garment": seq.garment, "family": seq.action, "frame": frame, "error_mm": err,
             "wall_s": wall, "cpu_s": cpu, "init_s": fit.timings.get("init", float("nan")),
             "points": scan.n_points}
