@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -151,7 +152,9 @@ def resolve_model_path(name_or_path: str | Path) -> Path:
         return p
     p = Path(s).expanduser()
     if not p.exists():
-        raise UnderclothError(f"{p}: model file not found; give a path to an SMPL .pkl/.npz or one of "
+        close = difflib.get_close_matches(s.lower(), SHIPPED, n=1, cutoff=0.6)
+        hint = f"did you mean {close[0]}? " if close and "/" not in s else ""
+        raise UnderclothError(f"{p}: model file not found; {hint}give a path to an SMPL .pkl/.npz or one of "
                               f"{', '.join(SHIPPED)}")
     return p
 
