@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.errors import UnderclothError
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
@@ -65,6 +67,22 @@ def write_npy(path: str | Path, array: np.ndarray) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.save(fh, array)
+
+
+def output_folder(path: str | Path, what: str = "--out") -> Path:
+    """Create the output folder `path` if needed and check that files can be written in it, before any long work;
+    an existing file there or a folder that cannot be written is an UnderclothError naming `what` to change."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UnderclothError(f"{path}: exists and is not a folder; give {what} a new or existing folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-check."):
+            pass
+    except OSError as exc:
+        raise UnderclothError(f"{path}: cannot write there ({exc.strerror or exc}); give {what} a folder you "
+                              "can write to") from exc
+    return path
 
 
 def _json_default(o):

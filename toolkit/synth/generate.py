@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from toolkit.body.model import BodyModel, load_model
 from toolkit.errors import UnderclothError
-from toolkit.io_atomic import write_json, write_npy, write_npz
+from toolkit.io_atomic import output_folder, write_json, write_npy, write_npz
 from toolkit.synth.garments import GARMENTS, LAG_TAU_S, MINIMAL, Outfit, clothed_surface, make_outfit
 from toolkit.synth.markers import occlusion_mask, place_markers
 from toolkit.synth.motion import J
@@ -319,7 +319,7 @@ def generate(cfg: SynthConfig, progress: bool = True) -> list[dict]:
 
     _check(cfg)
     spec = load_spec(cfg.kind)
-    root = Path(cfg.out)
+    root = output_folder(cfg.out)
     garments = cfg.garments or list(GARMENTS[cfg.kind])
     actions = cfg.actions or [a for a in spec["actions"] if a in ALL_ACTIONS]
     cache: dict = {}
