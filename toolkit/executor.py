@@ -179,27 +179,104 @@ def slots(workers: int, scheduler: str | None) -> int:
     return max(1, sum(dask_client(scheduler).nthreads().values()))
 
 
+class _Progress:
+    """A bar counting work units (e.g. frames) of a set of tasks: a task reports each unit it finishes with
+    `tick()` (from a worker process through a queue), and when it ends the bar is topped up to its size, so
+    tasks that never tick (on a Dask cluster) still move it."""
+
+    def __init__(self, sizes: list[int], desc: str, unit: str):
+        self.sizes, self.counted, self.ended = sizes, [0] * len(sizes), [False] * len(sizes)
+        self.bar = tqdm(total=sum(sizes), desc=desc, unit=unit, leave=False)
+        self.lock = threading.Lock()
+
+    def tick(self, index: int) -> None:
+        with self.lock:
+            if not self.ended[index] and self.counted[index] < self.sizes[index]:
+                self.counted[index] += 1
+                self.bar.update(1)
+
+    def end(self, index: int) -> None:
+        with self.lock:
+            self.ended[index] = True
+            self.bar.update(self.sizes[index] - self.counted[index])
+
+    def listen(self, queue) -> threading.Thread:
+        """A thread passing the ticks that worker processes put on queue (None stops it)."""
+        def loop():
+            while (index := queue.get()) is not None:
+                self.tick(index)
+        thread = threading.Thread(target=loop, daemon=True)
+        thread.start()
+        return thread
+
+
+_tick_to: Callable | None = None  # where tick() reports in this process: a bar's tick or a queue's put
+_task_index = 0
+
+
+def tick() -> None:
+    """Report one finished unit of work (a frame) of the running task to its progress bar (no-op elsewhere)."""
+    if _tick_to is not None:
+        _tick_to(_task_index)
+
+
+def _pool_worker_init(queue) -> None:
+    global _tick_to
+    _worker_init()
+    _tick_to = queue.put
+
+
+def _indexed(index: int, fn: Callable, *args):
+    """Run fn(*args) as task number index (what tick() reports)."""
+    global _task_index
+    _task_index = index
+    return fn(*args)
+
+
 def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, scheduler: str = "local",
-              desc: str = "tasks") -> list:
+              desc: str = "tasks", sizes: Sequence[int] | None = None, unit: str = "task") -> list:
     """Call fn(*item) for every item and return the results in item order.
 
     workers 1 runs in this process; workers > 1 uses a process pool; a scheduler
     address `tcp://host:port` submits the tasks to an existing Dask cluster.
+    The progress bar counts `sizes[i]` units (of `unit`) for item i (default 1
+    task each); a task may call `tick()` after each unit to move it as it goes.
     """
+    global _tick_to
     items = list(items)
     if not items:
         return []
-    if is_distributed(scheduler):
-        return _run_dask(fn, items, scheduler, desc)
-    if workers <= 1 or len(items) == 1:
-        return [fn(*item) for item in tqdm(items, desc=desc, unit="task", leave=False)]
-    results: list = [None] * len(items)
+    progress = _Progress(list(sizes) if sizes is not None else [1] * len(items), desc, unit)
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_worker_init) as pool:
+        if is_distributed(scheduler):
+            return _run_dask(fn, items, scheduler, desc, progress)
+        if workers <= 1 or len(items) == 1:
+            _tick_to, results = progress.tick, []
             try:
-                futures = {pool.submit(fn, *item): i for i, item in enumerate(items)}
-                for fut in tqdm(as_completed(futures), total=len(items), desc=desc, unit="task", leave=False):
+                for i, item in enumerate(items):
+                    results.append(_indexed(i, fn, *item))
+                    progress.end(i)
+            finally:
+                _tick_to = None
+            return results
+        return _run_pool(fn, items, workers, desc, progress)
+    finally:
+        progress.bar.close()
+
+
+def _run_pool(fn: Callable, items: list[tuple], workers: int, desc: str, progress: _Progress) -> list:
+    """run_tasks on a local process pool; the workers' ticks come back through a queue."""
+    results: list = [None] * len(items)
+    queue = multiprocessing.get_context().Queue()
+    listener = progress.listen(queue)
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_pool_worker_init,
+                                 initargs=(queue,)) as pool:
+            try:
+                futures = {pool.submit(_indexed, i, fn, *item): i for i, item in enumerate(items)}
+                for fut in as_completed(futures):
                     results[futures[fut]] = fut.result()
+                    progress.end(futures[fut])
             except KeyboardInterrupt:
                 for process in multiprocessing.active_children():
                     process.terminate()
@@ -207,10 +284,14 @@ def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, schedul
     except BrokenProcessPool as exc:
         raise UnderclothError(f"{desc}: a worker process died (out of memory?); finished results are kept, "
                               "run the same command again to do the rest") from exc
+    finally:
+        queue.put(None)
+        listener.join()
+        queue.close()
     return results
 
 
-def _run_dask(fn: Callable, items: list[tuple], address: str, desc: str) -> list:
+def _run_dask(fn: Callable, items: list[tuple], address: str, desc: str, progress: _Progress) -> list:
     """Submit the tasks to a Dask scheduler, gather each small result as it ends and release it.
 
     Releasing at once keeps the scheduler from recomputing finished tasks when
@@ -229,8 +310,9 @@ def _run_dask(fn: Callable, items: list[tuple], address: str, desc: str) -> list
     results: list = [None] * len(items)
     try:
         completed = dask_completed(futures, loop=client.loop)
-        for fut in tqdm(completed, total=len(items), desc=desc, unit="task", leave=False):
+        for fut in completed:
             results[index[fut.key]] = fut.result()
+            progress.end(index[fut.key])
             fut.release()
     except KilledWorker as exc:
         raise UnderclothError(f"{desc}: task {exc.task} killed the {exc.allowed_failures + 1} workers that ran it "
