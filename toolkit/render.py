@@ -141,7 +141,7 @@ def save_panels(path: str | Path, panels: list[tuple[str, np.ndarray]], title: s
 
     cols = columns or len(panels)
     rows = -(-len(panels) // cols)
-    fig = Figure(figsize=(2.4 * cols, 3.3 * rows + 0.5))
+    fig = Figure(figsize=(2.4 * cols, 3.3 * rows + 0.6), layout="constrained")
     for n, (name, image) in enumerate(panels):
         ax = fig.add_subplot(rows, cols, n + 1)
         ax.imshow(crop_to_content(image))
@@ -149,8 +149,8 @@ def save_panels(path: str | Path, panels: list[tuple[str, np.ndarray]], title: s
         ax.set_axis_off()
     fig.suptitle(title, fontsize=11)
     if legend:
-        fig.legend(handles=[Patch(color=c, label=name) for name, c in legend], loc="lower center",
-                   ncol=len(legend), fontsize=9, frameon=False, bbox_to_anchor=(0.5, -0.01))
+        fig.legend(handles=[Patch(color=c, label=name) for name, c in legend], loc="outside lower center",
+                   ncol=len(legend), fontsize=9, frameon=False)
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
