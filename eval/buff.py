@@ -181,6 +181,14 @@ def evaluate_frame(gt: GroundTruthFrame, est_path: Path, scale: float,
     return posed, unposed_surface_error(*gt.rest, est_V, est_F, est_T).summary()
 
 
+def frame_gaps(records: list[SequenceErrors]) -> tuple[list[int], dict[str, list[int]]]:
+    """Of one sequence's methods: the ground-truth frames some method has a body for (those evaluated, e.g. every
+    third with `--frames 0:60:3`), and per method the ones of those it lacks (a real gap, worth a warning)."""
+    missing = {r.method: set(r.missing) for r in records}
+    evaluated = [f for f in records[0].frames if any(f not in m for m in missing.values())]
+    return evaluated, {name: [f for f in evaluated if f in m] for name, m in missing.items()}
+
+
 @dataclass
 class BuffResults:
     """Every method's SequenceErrors, and the result sequences that have no ground truth."""
@@ -234,10 +242,11 @@ def evaluate_buff(ds: Dataset, methods: list[MethodSource], progress: bool = Tru
                     recs[m].posed.append(posed)
                     recs[m].unposed.append(unposed)
                 bar.update()
-            for rec in recs.values():
-                if rec.missing:
-                    log.warning("%s: no body for %d of %d ground-truth frames of %s/%s", rec.method,
-                                len(rec.missing), len(rec.frames), subject, seq)
+            evaluated, gaps = frame_gaps(list(recs.values()))
+            for method, lacking in gaps.items():
+                if lacking:
+                    log.warning("%s: no body for %d of the %d frames other methods have in %s/%s", method,
+                                len(lacking), len(evaluated), subject, seq)
             out.extend(recs.values())
     return BuffResults(sequences=out, methods=[m.name for m in methods], no_ground_truth=no_gt)
 

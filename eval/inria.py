@@ -159,7 +159,8 @@ def evaluate_inria(ds: Dataset, methods: list[MethodSource], n_sets: int = 10,
     pairs = [(s, q) for s, q in result_sequences(methods)
              if ds.has_ground_truth and ds.sequence_dir(s, q).is_dir()
              and (ds.ground_truth_dir(s, q) / "markers.npz").is_file()]
-    for subject, seq in tqdm(pairs, desc="landmark errors", unit="seq", disable=not progress, leave=False):
+    for subject, seq in tqdm(pairs, desc="landmark errors", unit="seq", disable=not (progress and pairs),
+                             leave=False):
         sequence = ds.sequence(subject, seq)
         markers = sequence.markers()
         for m in methods:

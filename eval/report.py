@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from eval import plots
-from eval.buff import (BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, part_table, part_table_markdown,
-                       read_body, table_csv, table_markdown)
+from eval.buff import (BuffResults, SequenceErrors, Table, buff_table, evaluate_buff, frame_gaps, part_table,
+                       part_table_markdown, read_body, table_csv, table_markdown)
 from eval.html_report import write_html_report
 from eval.inria import LandmarkErrors, cumulative_curve, evaluate_inria, marker_table
 from eval.layout import MethodSource, discover_methods, parse_results_arg, select_methods, sort_methods
@@ -178,6 +178,18 @@ def render_heatmaps(ds: Dataset, methods: list[MethodSource], records: list[Sequ
     return heatmap_figure(panels, path, vmax_mm, title=f"{subject} {seq} frame {frame}", note=note)
 
 
+def coverage_lines(records: list[SequenceErrors]) -> list[str]:
+    """Which ground-truth frames of a sequence were evaluated (those with results) and, per method, any it lacks."""
+    evaluated, gaps = frame_gaps(records)
+    steps = set(np.diff(evaluated).tolist())
+    which = (f"{evaluated[0]} to {evaluated[-1]}, every {steps.pop()}" if len(steps) == 1
+             else ", ".join(map(str, evaluated)))
+    lines = ([f"Evaluated on the {len(evaluated)} of {len(records[0].frames)} ground-truth frames that have "
+              f"results: {which}.", ""] if len(evaluated) < len(records[0].frames) else [])
+    return lines + [f"- {name}: no body for {len(g)} of these frames ({', '.join(map(str, g))})"
+                    for name, g in gaps.items() if g]
+
+
 def unposed_note(res: BuffResults) -> str:
     """Why methods show "–" in the unposed table ('' when every method has unposed errors)."""
     without = [m for m in res.methods if not any(u is not None for r in res.sequences if r.method == m
@@ -233,9 +245,7 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
         p = plots.plot_frame_errors(recs, report_dir / "plots" / f"frames_{subject}_{seq}.png",
                                     f"{subject} {seq}: error per frame")
         lines += [f"#### {subject} {seq}", "", _md_image(report_dir, p, f"error per frame {subject} {seq}"), ""]
-        for r in recs:
-            if r.missing:
-                lines.append(f"- {r.method}: no body for {len(r.missing)} of {len(r.frames)} ground-truth frames")
+        lines += coverage_lines(recs)
         if heatmaps:
             h = render_heatmaps(ds, methods, recs, report_dir / "heatmaps" / f"{subject}_{seq}.png",
                                 proto.heatmap_max_mm)

@@ -20,3 +20,20 @@ def test_synth_out_that_cannot_be_a_folder_fails_before_any_work(tmp_path, capsy
     err = capsys.readouterr().err
     assert "cannot write there" in err and "Traceback" not in err
     assert existing.read_text() == "x"
+
+
+def test_eval_warns_only_for_real_gaps(tmp_path, buff_layout, caplog):
+    root, out = buff_layout.write(tmp_path)
+    subject, seq = buff_layout.subjects[0], buff_layout.seqs[0]
+    for method in ("detailed", "naive"):
+        (out / subject / seq / method / f"{seq}.000004.ply").unlink()
+    rep = tmp_path / "report"
+    assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--no-heatmaps"]) == 0
+    assert not [r for r in caplog.records if r.levelname == "WARNING"], "frames no method has were not asked for"
+    md = (rep / "report.md").read_text()
+    assert "Evaluated on the 2 of 3 ground-truth frames that have results: 3 to 5, every 2." in md
+    assert "no body" not in md
+    (out / subject / seq / "naive" / f"{seq}.000005.ply").unlink()
+    assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--no-heatmaps"]) == 0
+    assert any("naive: no body for 1 of the 2 frames other methods have" in r.getMessage() for r in caplog.records)
+    assert "- naive: no body for 1 of these frames (5)" in (rep / "report.md").read_text()
