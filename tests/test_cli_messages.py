@@ -37,3 +37,9 @@ def test_eval_warns_only_for_real_gaps(tmp_path, buff_layout, caplog):
     assert main(["eval", str(out), "--gt", str(root), "--out", str(rep), "--no-heatmaps"]) == 0
     assert any("naive: no body for 1 of the 2 frames other methods have" in r.getMessage() for r in caplog.records)
     assert "- naive: no body for 1 of these frames (5)" in (rep / "report.md").read_text()
+
+
+def test_demo_checks_frames_before_generating_data(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--frames", "0:60:0"]) == 2
+    assert "--frames '0:60:0'" in capsys.readouterr().err
+    assert not (tmp_path / "demo" / "data").exists()

@@ -12,8 +12,10 @@ import logging
 from pathlib import Path
 
 from eval.report import run_eval
-from toolkit.pipeline import FitOptions, fit_path, run_baselines
-from toolkit.synth.generate import SynthConfig, generate
+from toolkit.io_atomic import output_folder
+from toolkit.pipeline import FitOptions, fit_path, run_baselines, select_frames
+from toolkit.specs import load_spec
+from toolkit.synth.generate import SynthConfig, frame_count, generate
 
 log = logging.getLogger(__name__)
 
@@ -31,12 +33,14 @@ def first_table(markdown: str) -> str:
 def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", resolution: int = 100_000,
              workers: int = 2, seed: int = 0) -> Path:
     """Generate (or reuse) `<out>/data`, fit into `<out>/results`, report into `<out>/report`."""
-    out = Path(out)
+    out = output_folder(out)
     data, results, report = out / "data", out / "results", out / "report"
+    config = SynthConfig(out=data, kind="buff", subjects=1, garments=["shortlong"], actions=["hips"],
+                         seconds=seconds, resolution=resolution, seed=seed)
+    select_frames(list(range(frame_count(config, load_spec("buff")["fps"]))), frames)
     if not (data / "dataset.json").is_file():
         print(f"generating a synthetic BUFF-like sequence in {data} ...")
-        generate(SynthConfig(out=data, kind="buff", subjects=1, garments=["shortlong"], actions=["hips"],
-                             seconds=seconds, resolution=resolution, seed=seed))
+        generate(config)
     print(f"fitting frames {frames} into {results} ...")
     runs = fit_path(data, results, FitOptions(frames=frames, workers=workers))
     run_baselines(results, ("naive",), workers=workers)
