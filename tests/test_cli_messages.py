@@ -15,7 +15,7 @@ def test_synth_out_that_cannot_be_a_folder_fails_before_any_work(tmp_path, capsy
     existing = tmp_path / "a_file"
     existing.write_text("x")
     assert main(["synth", "--out", str(existing), "--frames", "1", "--resolution", "2000"]) == 2
-    assert "exists and is not a folder; give --out" in capsys.readouterr().err
+    assert "is a file, not a folder; give --out" in capsys.readouterr().err
     assert main(["synth", "--out", str(existing / "below"), "--frames", "1", "--resolution", "2000"]) == 2
     err = capsys.readouterr().err
     assert "cannot write there" in err and "Traceback" not in err

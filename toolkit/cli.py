@@ -11,9 +11,9 @@ import logging
 import math
 import os
 import sys
-import tempfile
 
 from toolkit.errors import UnderclothError
+from toolkit.io_atomic import output_folder
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -258,17 +258,9 @@ def _run_benchmark(args) -> int:
 
 def _check_out(args) -> None:
     """Before any work: the --out folder (when the command has one) must be a folder this user can write."""
-    from pathlib import Path
-
     out = getattr(args, "out", None)
-    if out is None:
-        return
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise UnderclothError(f"--out {out}: this is a file, not a folder; give a folder for the results")
-    path.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryFile(dir=path):
-        pass
+    if out is not None:
+        output_folder(out)
 
 
 def _quiet_stdout() -> None:

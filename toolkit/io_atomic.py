@@ -74,13 +74,13 @@ def output_folder(path: str | Path, what: str = "--out") -> Path:
     an existing file there or a folder that cannot be written is an UnderclothError naming `what` to change."""
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise UnderclothError(f"{path}: exists and is not a folder; give {what} a new or existing folder")
+        raise UnderclothError(f"{what} {path}: this is a file, not a folder; give {what} a new or existing folder")
     try:
         path.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path, prefix=".write-check."):
             pass
     except OSError as exc:
-        raise UnderclothError(f"{path}: cannot write there ({exc.strerror or exc}); give {what} a folder you "
+        raise UnderclothError(f"{what} {path}: cannot write there ({exc.strerror or exc}); give {what} a folder you "
                               "can write to") from exc
     return path
 
