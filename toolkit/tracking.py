@@ -29,8 +29,8 @@ from toolkit.fit.frame import FrameFit
 from toolkit.fit.landmarks import sequence_landmarks
 from toolkit.fit.quality import outliers
 from toolkit.results import REGISTRATION
-from toolkit.tasks import (Registered, cached_model, frame_quality_of, intact_fit, register_and_save, register_chunk,
-                           register_scan)
+from toolkit.tasks import (Registered, cached_model, cleaned_scan, frame_quality_of, intact_fit, register_and_save,
+                           register_chunk, register_scan)
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +124,7 @@ def register_keys(ref, plan_: Plan, layout, model_name: str, force: bool, strict
 def measure_frames(ref, frames: list[int], layout) -> list[dict]:
     """Quality measures of finished registrations (frames registered by an earlier run that recorded none)."""
     seq = ref.open()
-    return [{"frame": f, "quality": frame_quality_of(ref.spec, seq.load_scan(f, clean=True),
+    return [{"frame": f, "quality": frame_quality_of(ref.spec, cleaned_scan(seq, layout, f),
                                                      FrameFit.load(layout.registration(f)))} for f in frames]
 
 
@@ -143,7 +143,7 @@ def refit_frames(ref, frames: list[int], quality: list[dict], before: int | None
 
     old = [Registered(f, load(f), q, "kept") for f, q in zip(frames, quality)]
     kept, how = refit_run(frames, old, side(before), side(after),
-                          lambda frame, init: register_scan(seq, frame, seq.load_scan(frame, clean=True), model,
+                          lambda frame, init: register_scan(seq, frame, cleaned_scan(seq, layout, frame), model,
                                                             ref.spec, init.fit, joints))
     for reg, h in zip(kept, how):
         if h != "kept":
