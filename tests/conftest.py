@@ -15,6 +15,7 @@ from toolkit.body.model import SMPL_PARENTS, BodyModel
 from toolkit.geometry import vertex_normals
 from toolkit.results import frame_name
 from toolkit.scan import write_ply
+from toolkit.synth.generate import SynthConfig, generate
 
 
 def _ellipsoid(n_lat=30, n_lon=40, radii=(0.2, 0.85, 0.15)):
@@ -232,4 +233,22 @@ def person_mesh_mm():
     def make(n_lat, n_lon):
         V, F = _ellipsoid(n_lat, n_lon, radii=(0.2, 0.85, 0.15))
         return (V + [0, 0.9, 0]) * 1000.0, F
+    return make
+
+
+@pytest.fixture(scope="session")
+def small_buff(tmp_path_factory):
+    """A factory of small synthetic BUFF-like datasets (subject 00001, shortlong_hips, shaped by the test
+    model): small_buff(frames, resolution=3000) -> the dataset root, made once per session per size.
+    Tests read these datasets and never change them."""
+    made = {}
+
+    def make(frames: int, resolution: int = 3000):
+        if (frames, resolution) not in made:
+            root = tmp_path_factory.mktemp("small_buff")
+            generate(SynthConfig(out=root, kind="buff", subjects=1, garments=["shortlong"], actions=["hips"],
+                                 frames=frames, resolution=resolution, seed=1,
+                                 models={"female": "test", "male": "test"}), progress=False)
+            made[frames, resolution] = root
+        return made[frames, resolution]
     return make

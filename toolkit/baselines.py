@@ -19,6 +19,7 @@ import numpy as np
 
 from toolkit.body.lbs import pose_body
 from toolkit.datasets import SequenceRef
+from toolkit.executor import ticking
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import register_frame
 from toolkit.results import ResultsLayout
@@ -56,7 +57,7 @@ def baseline_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, 
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
     done = []
-    for frame in frames:
+    for frame in ticking(frames):
         reg_path = layout.registration(frame)
         if (layout.is_done(which, frame) and not force) or not reg_path.is_file():
             continue

@@ -12,13 +12,16 @@ import math
 import os
 import sys
 
+from tqdm.contrib.logging import logging_redirect_tqdm
+
 from toolkit.errors import UnderclothError
 from toolkit.io_atomic import output_folder
 
 
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="undercloth", description=__doc__.splitlines()[0])
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log what each step does (-v), and debug messages too (-vv); default: warnings only")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, value in sorted(globals().items()):
         if name.startswith("_add_"):
@@ -269,13 +272,21 @@ def _quiet_stdout() -> None:
     os.dup2(devnull, sys.stdout.fileno())
 
 
+def _set_up_logging(verbosity: int) -> None:
+    """Warnings and errors only by default, INFO with -v, DEBUG with -vv (worker processes log at the same
+    level, through this process: toolkit.executor); log lines print above the progress bars."""
+    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbosity, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger().setLevel(level)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    _set_up_logging(args.verbose)
     try:
         _check_out(args)
-        code = int(args.func(args) or 0)
+        with logging_redirect_tqdm():
+            code = int(args.func(args) or 0)
         sys.stdout.flush()
         return code
     except UnderclothError as exc:

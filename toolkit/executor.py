@@ -20,6 +20,7 @@ default 3): the run then stops with what it has written kept.
 from __future__ import annotations
 
 import logging
+import logging.handlers
 import multiprocessing
 import os
 import signal
@@ -27,8 +28,9 @@ import threading
 import uuid
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from functools import partial
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Iterable, Iterator, Sequence
 
 from tqdm import tqdm
 
@@ -180,7 +182,7 @@ def slots(workers: int, scheduler: str | None) -> int:
 
 
 class _Progress:
-    """A bar counting work units (e.g. frames) of a set of tasks: a task reports each unit it finishes with
+    """A bar counting work units (e.g. frames) of a set of tasks: a task reports the units it finishes with
     `tick()` (from a worker process through a queue), and when it ends the bar is topped up to its size, so
     tasks that never tick (on a Dask cluster) still move it."""
 
@@ -189,11 +191,12 @@ class _Progress:
         self.bar = tqdm(total=sum(sizes), desc=desc, unit=unit, leave=False)
         self.lock = threading.Lock()
 
-    def tick(self, index: int) -> None:
+    def tick(self, index: int, units: int = 1) -> None:
         with self.lock:
-            if not self.ended[index] and self.counted[index] < self.sizes[index]:
-                self.counted[index] += 1
-                self.bar.update(1)
+            units = 0 if self.ended[index] else min(units, self.sizes[index] - self.counted[index])
+            if units > 0:
+                self.counted[index] += units
+                self.bar.update(units)
 
     def end(self, index: int) -> None:
         with self.lock:
@@ -201,29 +204,51 @@ class _Progress:
             self.bar.update(self.sizes[index] - self.counted[index])
 
     def listen(self, queue) -> threading.Thread:
-        """A thread passing the ticks that worker processes put on queue (None stops it)."""
+        """A thread taking what worker processes put on queue: ticks (task index, units) for the bar and log
+        records, handled here by the logger that made them (so they print through this process's handlers,
+        above the bar); None stops it."""
         def loop():
-            while (index := queue.get()) is not None:
-                self.tick(index)
+            while (item := queue.get()) is not None:
+                if isinstance(item, logging.LogRecord):
+                    logging.getLogger(item.name).handle(item)
+                else:
+                    self.tick(*item)
         thread = threading.Thread(target=loop, daemon=True)
         thread.start()
         return thread
 
 
-_tick_to: Callable | None = None  # where tick() reports in this process: a bar's tick or a queue's put
+_tick_to: Callable | None = None  # where tick() reports in this process: a bar's tick, or a put on the queue
 _task_index = 0
 
 
-def tick() -> None:
-    """Report one finished unit of work (a frame) of the running task to its progress bar (no-op elsewhere)."""
+def tick(units: int = 1) -> None:
+    """Report finished units of work (frames) of the running task to its progress bar (no-op elsewhere)."""
     if _tick_to is not None:
-        _tick_to(_task_index)
+        _tick_to(_task_index, units)
 
 
-def _pool_worker_init(queue) -> None:
+def ticking(items: Iterable) -> Iterator:
+    """The items (frames) of a task's loop, each reported finished (tick) once the loop body is done with it,
+    also when it `continue`s."""
+    for item in items:
+        yield item
+        tick()
+
+
+def _pool_worker_init(queue, level: int) -> None:
+    """A pool worker: ticks and log records (of `level` and above, the parent's level) go to the parent
+    through queue."""
     global _tick_to
     _worker_init()
-    _tick_to = queue.put
+    root = logging.getLogger()
+    root.handlers = [logging.handlers.QueueHandler(queue)]
+    root.setLevel(level)
+    _tick_to = partial(_put_tick, queue)
+
+
+def _put_tick(queue, index: int, units: int) -> None:
+    queue.put((index, units))
 
 
 def _indexed(index: int, fn: Callable, *args):
@@ -240,7 +265,8 @@ def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, schedul
     workers 1 runs in this process; workers > 1 uses a process pool; a scheduler
     address `tcp://host:port` submits the tasks to an existing Dask cluster.
     The progress bar counts `sizes[i]` units (of `unit`) for item i (default 1
-    task each); a task may call `tick()` after each unit to move it as it goes.
+    task each); a task may call `tick()` after each unit (or loop over `ticking(frames)`)
+    to move it as it goes. Pool workers log at this process's level, through it.
     """
     global _tick_to
     items = list(items)
@@ -265,13 +291,13 @@ def run_tasks(fn: Callable, items: Sequence[tuple], *, workers: int = 1, schedul
 
 
 def _run_pool(fn: Callable, items: list[tuple], workers: int, desc: str, progress: _Progress) -> list:
-    """run_tasks on a local process pool; the workers' ticks come back through a queue."""
+    """run_tasks on a local process pool; the workers' ticks and log records come back through a queue."""
     results: list = [None] * len(items)
     queue = multiprocessing.get_context().Queue()
     listener = progress.listen(queue)
     try:
         with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_pool_worker_init,
-                                 initargs=(queue,)) as pool:
+                                 initargs=(queue, logging.getLogger().getEffectiveLevel())) as pool:
             try:
                 futures = {pool.submit(_indexed, i, fn, *item): i for i, item in enumerate(items)}
                 for fut in as_completed(futures):

@@ -174,10 +174,10 @@ def _segmentation(job: SequenceJob, seq) -> StageLog:
         model = cached_model(job.model_name)
         if sequence_appearance(seq, job.layout, job.layout, model, spec, job.done[0]) is None:
             sequence_geometry(seq, job.layout, job.layout, model, spec, job.done)
-    workers = job.run_kw["workers"]
+    parts = chunks(job.done, math.ceil(len(job.done) / job.run_kw["workers"]))
     res = run_tasks(segment_frames, [(job.ref, c, job.layout, job.model_name, o.all_cloth, o.force, job.done[0],
-                                      job.done) for c in chunks(job.done, math.ceil(len(job.done) / workers))],
-                    desc="segmentation", **job.run_kw)
+                                      job.done) for c in parts],
+                    desc="segmentation", sizes=[len(c) for c in parts], unit="frame", **job.run_kw)
     st.fitted = sum(len(r) for r in res)
     return st
 
@@ -199,9 +199,10 @@ def _fusion(job: SequenceJob, seq, fusion_frames: list[int]) -> StageLog:
 def _refinement(job: SequenceJob) -> StageLog:
     """Stage 5 over the registered frames."""
     st, o = StageLog(), job.options
-    size = math.ceil(len(job.done) / (job.run_kw["workers"] * 2))
+    parts = chunks(job.done, math.ceil(len(job.done) / (job.run_kw["workers"] * 2)))
     res = run_tasks(refine_frames, [(job.ref, c, job.layout, job.model_name, o.all_cloth, len(job.done) > 1,
-                                     o.force) for c in chunks(job.done, size)], desc="refinement", **job.run_kw)
+                                     o.force) for c in parts], desc="refinement", sizes=[len(c) for c in parts],
+                    unit="frame", **job.run_kw)
     _collect(st, [r for chunk in res for r in chunk])
     return st
 
@@ -304,8 +305,9 @@ def run_baselines(results: str | Path, which: tuple[str, ...] = BASELINES, worke
         ref = SequenceRef.of(ds.sequence(run["subject"], run["sequence"]))
         frames = run["registered"]
         for name in which:
-            items = [(ref, c, layout, run["model"], name, force)
-                     for c in chunks(frames, math.ceil(len(frames) / slots(workers, scheduler)))]
-            res = run_tasks(baseline_frames, items, workers=workers, scheduler=scheduler, desc=name)
+            parts = chunks(frames, math.ceil(len(frames) / slots(workers, scheduler)))
+            res = run_tasks(baseline_frames, [(ref, c, layout, run["model"], name, force) for c in parts],
+                            workers=workers, scheduler=scheduler, desc=name, sizes=[len(c) for c in parts],
+                            unit="frame")
             written[f"{run['subject']}/{run['sequence']}/{name}"] = sum(len(r) for r in res)
     return written

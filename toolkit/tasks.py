@@ -26,6 +26,7 @@ from toolkit.body.lbs import pose_body
 from toolkit.body.model import load_model
 from toolkit.datasets import SequenceRef
 from toolkit.errors import UnderclothError
+from toolkit.executor import ticking
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.landmarks import sequence_landmarks
 from toolkit.fit.quality import frame_quality
@@ -163,7 +164,7 @@ def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, m
     model, joints = cached_model(model_name), sequence_landmarks(seq, ref.spec)
     prev = intact_fit(layout.registration(frames[0]))
     results = []
-    for frame in frames[1:]:
+    for frame in ticking(frames[1:]):
         reused = intact_fit(layout.registration(frame)) if layout.is_done(REGISTRATION, frame) and not force else None
         if reused is not None:
             prev = reused
@@ -187,7 +188,7 @@ def segment_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, m
                                                                                    done)
     prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
     results = []
-    for frame in frames:
+    for frame in ticking(frames):
         if (layout.labels(frame).is_file() and not force) or not layout.is_done(REGISTRATION, frame):
             continue
         summary = segment_and_write(seq, frame, layout, layout, model, spec, appearance, prior, edges, all_cloth,
@@ -251,7 +252,7 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
     free_pose = bool(spec["refine"]["free_pose"])
     joints = sequence_landmarks(seq, spec) if free_pose else None
     results = []
-    for frame in frames:
+    for frame in ticking(frames):
         npz, reg_path = layout.detailed(frame), layout.registration(frame)
         finished = layout.is_done(DETAILED, frame) and not force and intact_fit(npz) is not None
         if finished or not reg_path.is_file():

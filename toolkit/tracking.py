@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from toolkit.errors import UnderclothError
-from toolkit.executor import chunks, run_tasks
+from toolkit.executor import chunks, run_tasks, tick, ticking
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.landmarks import sequence_landmarks
 from toolkit.fit.quality import outliers
@@ -107,8 +107,9 @@ def register_keys(ref, plan_: Plan, layout, model_name: str, force: bool, strict
         if reused is not None:
             prev = reused
             results.append({"frame": key, "reused": True})
+            tick(1 + len(bridge))
             continue
-        for frame in bridge if prev is not None else []:
+        for frame in ticking(bridge if prev is not None else []):
             try:
                 scan = seq.load_scan(frame, clean=True)
             except UnderclothError as exc:
@@ -118,6 +119,7 @@ def register_keys(ref, plan_: Plan, layout, model_name: str, force: bool, strict
         summary, reg = register_and_save(seq, key, model, ref.spec, prev, joints, layout, strict)
         results.append(summary)
         prev = reg.fit if reg is not None else prev
+        tick()
     return results
 
 
@@ -125,7 +127,7 @@ def measure_frames(ref, frames: list[int], layout) -> list[dict]:
     """Quality measures of finished registrations (frames registered by an earlier run that recorded none)."""
     seq = ref.open()
     return [{"frame": f, "quality": frame_quality_of(ref.spec, cleaned_scan(seq, layout, f),
-                                                     FrameFit.load(layout.registration(f)))} for f in frames]
+                                                     FrameFit.load(layout.registration(f)))} for f in ticking(frames)]
 
 
 def refit_frames(ref, frames: list[int], quality: list[dict], before: int | None, after: int | None, layout,
@@ -141,10 +143,13 @@ def refit_frames(ref, frames: list[int], quality: list[dict], before: int | None
     def side(frame):
         return None if frame is None else Registered(frame, load(frame), {}, "kept")
 
+    def fit_from(frame, init):
+        reg = register_scan(seq, frame, cleaned_scan(seq, layout, frame), model, ref.spec, init.fit, joints)
+        tick()
+        return reg
+
     old = [Registered(f, load(f), q, "kept") for f, q in zip(frames, quality)]
-    kept, how = refit_run(frames, old, side(before), side(after),
-                          lambda frame, init: register_scan(seq, frame, cleaned_scan(seq, layout, frame), model,
-                                                            ref.spec, init.fit, joints))
+    kept, how = refit_run(frames, old, side(before), side(after), fit_from)
     for reg, h in zip(kept, how):
         if h != "kept":
             reg.fit.save(layout.registration(reg.frame), units=seq.units)
@@ -159,9 +164,11 @@ def register_sequence(ref, frames: list[int], sequence_frames: list[int], layout
     refitted {frame: how: kept, forward or backward}, bad_frames). kw: run_tasks' workers and scheduler."""
     settings = ref.spec["tracking"]
     p = plan(frames, sequence_frames, chunk, int(settings["bridge_step"]))
-    results = run_tasks(register_keys, [(ref, p, layout, model_name, force, strict)], desc="key frames", **kw)[0]
-    for rows in run_tasks(register_chunk, [(ref, c, layout, model_name, force, strict) for c in p.chunks
-                                           if len(c) > 1], desc="registration", **kw):
+    results = run_tasks(register_keys, [(ref, p, layout, model_name, force, strict)], desc="key frames",
+                        sizes=[len(p.keys) + sum(map(len, p.bridges))], unit="frame", **kw)[0]
+    filled = [c for c in p.chunks if len(c) > 1]
+    for rows in run_tasks(register_chunk, [(ref, c, layout, model_name, force, strict) for c in filled],
+                          desc="registration", sizes=[len(c) - 1 for c in filled], unit="frame", **kw):
         results += rows
     previous = (layout.read_run() or {}).get("tracking", {}) if not force else {}
     per_frame = _per_frame(ref, frames, layout, results, previous, kw)
@@ -197,7 +204,8 @@ def _refit_rounds(ref, frames: list[int], per_frame: dict, refitted: dict, layou
             items.append((ref, run, [per_frame[f] for f in run], before, after, layout, model_name))
         if not items:
             break
-        for rows in run_tasks(refit_frames, items, desc="re-fit", **kw):
+        sweeps = [len(item[1]) * ((item[3] is not None) + (item[4] is not None)) for item in items]
+        for rows in run_tasks(refit_frames, items, desc="re-fit", sizes=sweeps, unit="fit", **kw):
             for r in rows:
                 refitted[r["frame"]] = r["how"]
                 if r["how"] != "kept":
@@ -216,7 +224,8 @@ def _per_frame(ref, frames: list[int], layout, results: list[dict], previous: di
     measured = {}
     if missing:
         parts = chunks(missing, -(-len(missing) // max(1, kw.get("workers", 1))))
-        for rows in run_tasks(measure_frames, [(ref, c, layout) for c in parts], desc="quality", **kw):
+        for rows in run_tasks(measure_frames, [(ref, c, layout) for c in parts], desc="quality",
+                              sizes=[len(c) for c in parts], unit="frame", **kw):
             measured.update({r["frame"]: {**r["quality"], "start": "unknown"} for r in rows})
     merged = {**stored, **measured, **fresh}
     return {f: merged[f] for f in done}
