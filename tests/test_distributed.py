@@ -16,22 +16,27 @@ from toolkit.executor import (check_cluster, dask_client, disconnect, is_distrib
                               slots)
 
 distributed = pytest.importorskip("distributed")
+dask = pytest.importorskip("dask")
 
 SEQ = "shortlong_hips"
 STAGES = ("registration", "labels", "fusion", "detailed")
 
 
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    """Two single-threaded worker processes started from their own folder (not the tests' cwd)."""
-    home = tmp_path_factory.mktemp("workers_cwd")
+def _local_cluster(home: Path):
+    """Two single-threaded worker processes started from their own folder `home` (not the tests' cwd); the
+    scheduler's HTTP server on any free port, so that clusters never compete for one."""
     old = os.getcwd()
     os.chdir(home)
     try:
-        c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                     local_directory=str(home))
+        return distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                        local_directory=str(home))
     finally:
         os.chdir(old)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    c = _local_cluster(tmp_path_factory.mktemp("workers_cwd"))
     yield c
     disconnect(c.scheduler_address)
     c.close()
@@ -102,10 +107,17 @@ def test_task_whose_worker_dies_is_rerun_elsewhere(cluster, tmp_path):
 
 
 @pytest.mark.slow
-def test_task_that_keeps_killing_workers_stops_the_run(cluster):
-    with pytest.raises(UnderclothError, match="run the same command again"):
-        run_tasks(_die_always, [(0,)], scheduler=cluster.scheduler_address)
-    dask_client(cluster.scheduler_address).wait_for_workers(2, timeout=60)
+def test_task_that_keeps_killing_workers_stops_the_run(tmp_path):
+    """On a cluster of its own, so that no later test waits for the killed workers to restart (seconds on an
+    idle machine, minutes on a loaded one); the run itself waits for each restart as long as it takes."""
+    deaths = dask.config.get("distributed.scheduler.allowed-failures") + 1
+    own = _local_cluster(tmp_path)
+    try:
+        with pytest.raises(UnderclothError, match=f"killed the {deaths} workers that ran it.*run the same command again"):
+            run_tasks(_die_always, [(0,)], scheduler=own.scheduler_address)
+    finally:
+        disconnect(own.scheduler_address)
+        own.close()
 
 
 def test_check_cluster_sees_shared_folders(cluster, tmp_path):

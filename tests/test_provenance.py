@@ -1,9 +1,11 @@
 """Stage keys, stale outputs and the results-folder lock."""
 
+import multiprocessing
 import os
 import socket
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -71,3 +73,39 @@ def test_second_run_is_refused_and_an_ended_ones_lock_taken_over(tmp_path):
     with pytest.raises(UnderclothError, match="another-machine"):
         with run_lock(tmp_path):
             pass
+
+
+def _take_lock(folder, start, inside, outcomes):
+    """Race for folder's lock once start opens; inside the lock, an exclusive marker file (FileExistsError
+    when another racer holds the lock too)."""
+    start.wait()
+    try:
+        with run_lock(folder):
+            os.close(os.open(inside, os.O_CREAT | os.O_EXCL))
+            time.sleep(0.2)
+            os.unlink(inside)
+        outcomes.put("held")
+    except UnderclothError as exc:
+        outcomes.put("refused" if "another undercloth run" in str(exc) else str(exc))
+    except FileExistsError:
+        outcomes.put("both held it")
+
+
+@pytest.mark.parametrize("left", ["ended run", "damaged"])
+def test_runs_taking_over_one_dead_lock_at_once_hold_it_one_at_a_time(tmp_path, left):
+    ctx = multiprocessing.get_context("fork")
+    racers, rounds = 6, 4
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    for k in range(rounds):
+        (tmp_path / LOCK).write_bytes(f"{ended.stdout.strip()}@{socket.gethostname()}".encode()
+                                      if left == "ended run" else b"\xff\x00garbage")
+        start, outcomes = ctx.Barrier(racers), ctx.Queue()
+        procs = [ctx.Process(target=_take_lock, args=(tmp_path, start, tmp_path / "inside", outcomes))
+                 for _ in range(racers)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+        got = sorted(outcomes.get() for _ in procs)
+        assert "held" in got and set(got) <= {"held", "refused"}, f"round {k}: {got}"
+        assert not (tmp_path / LOCK).exists()

@@ -17,12 +17,14 @@ and redone. `run_lock` keeps a second run out of a results folder while one writ
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import logging
 import os
 import shutil
 import socket
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -34,6 +36,7 @@ log = logging.getLogger(__name__)
 STAGES = ("registration", "segmentation", "fusion", "refinement")
 RECORD = "provenance.json"
 LOCK = ".lock"
+TAKEOVER_TRIES, TAKEOVER_WAIT_S = 40, 0.05  # how long a run waits for a lock being taken over
 
 
 def digest(obj) -> str:
@@ -90,46 +93,86 @@ def _read_record(folder: Path) -> dict:
 
 @contextmanager
 def run_lock(folder: Path):
-    """Hold `<folder>/.lock` (pid@host) while a run writes to folder. A second run stops with an error
-    naming the first; a lock left by a process of this machine that has ended is taken over, and the
-    unfinished temporary files (`.*.part`) such a killed run left are removed."""
+    """Hold `<folder>/.lock` while a run writes to folder: an exclusive lock (flock) on the file, which names
+    the run (pid@host). A second run stops with an error naming the first. The kernel releases the lock when
+    its process ends, however it ends, so the lock file a killed run left is taken over by the next run
+    (atomically: of runs starting at once, one holds it and the others are refused), except one naming
+    another machine (whose run this machine cannot see); the unfinished temporary files (`.*.part`) such a
+    run left are then removed."""
     folder.mkdir(parents=True, exist_ok=True)
-    lock, me = folder / LOCK, f"{os.getpid()}@{socket.gethostname()}"
-    while True:
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            holder = _lock_holder(lock)
-            if holder is None:
-                continue  # released meanwhile
-            pid, host = holder
-            if host != socket.gethostname() or _alive(pid):
-                raise UnderclothError(
-                    f"{folder}: another undercloth run (pid {pid} on {host}) is writing these results; wait for "
-                    f"it to finish, use another --out, or delete {lock} if that run is gone") from None
-            log.warning("%s: taking over the lock of an ended run (pid %d)", folder, pid)
-            lock.unlink(missing_ok=True)
-            continue
-        with os.fdopen(fd, "w") as fh:
-            fh.write(me)
-        break
-    for part in folder.rglob(".*.part"):  # no run writes here but this one
-        part.unlink(missing_ok=True)
+    lock = folder / LOCK
+    fd = _acquire(lock)
     try:
+        for part in folder.rglob(".*.part"):  # no run writes here but this one
+            part.unlink(missing_ok=True)
         yield
     finally:
-        if _lock_holder(lock) == (os.getpid(), socket.gethostname()):
-            lock.unlink(missing_ok=True)
+        if _names(fd, lock):  # removed while still held, so no other run holds this file meanwhile
+            lock.unlink()
+        os.close(fd)
+
+
+def _acquire(lock: Path) -> int:
+    """A descriptor of `lock` holding its flock, with this run's pid@host written in it."""
+    host, holder = socket.gethostname(), None
+    for _ in range(TAKEOVER_TRIES):
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            holder = _lock_holder(lock)
+            if holder is None or (holder[1] == host and not _alive(holder[0])):
+                time.sleep(TAKEOVER_WAIT_S)  # released, or being taken over: look again
+                continue
+            raise _busy(lock, holder) from None
+        if not _names(fd, lock):  # the file was released and removed before we locked it
+            os.close(fd)
+            continue
+        previous = _lock_holder(lock)
+        if previous is not None and previous[1] != host:
+            os.close(fd)
+            raise _busy(lock, previous)
+        if previous is not None:
+            log.warning("%s: taking over the lock of an ended run (%s)", lock.parent,
+                        f"pid {previous[0]}" if previous[0] > 0 else "its lock file damaged")
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}@{host}".encode())
+        return fd
+    raise UnderclothError(f"{lock.parent}: {lock} stays locked by a process of an ended undercloth run"
+                          + (f" (pid {holder[0]})" if holder else "") + ", e.g. one of its workers; wait for it "
+                          "to end, or end it")
+
+
+def _busy(lock: Path, holder: tuple[int, str]) -> UnderclothError:
+    pid, host = holder
+    return UnderclothError(f"{lock.parent}: another undercloth run (pid {pid} on {host}) is writing these results; "
+                           f"wait for it to finish, use another --out, or delete {lock} if that run is gone")
+
+
+def _names(fd: int, lock: Path) -> bool:
+    """Whether the path lock still names the file open as fd."""
+    try:
+        return os.stat(lock).st_ino == os.fstat(fd).st_ino
+    except FileNotFoundError:
+        return False
 
 
 def _lock_holder(lock: Path) -> tuple[int, str] | None:
-    """(pid, host) written in a lock file; None when it has gone; a damaged one counts as ended here."""
+    """(pid, host) written in a lock file; None when it has gone or is empty; a damaged one counts as an
+    ended run of this machine."""
     try:
-        pid, _, host = lock.read_text().partition("@")
-        return int(pid), host
+        text = lock.read_bytes().decode(errors="replace")
     except FileNotFoundError:
         return None
-    except (OSError, ValueError):
+    except OSError:
+        return -1, socket.gethostname()
+    if not text:
+        return None
+    pid, _, host = text.partition("@")
+    try:
+        return int(pid), host
+    except ValueError:
         return -1, socket.gethostname()
 
 
