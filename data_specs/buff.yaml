@@ -113,6 +113,7 @@ cleaning:
   floor_tolerance_m: 0.01
   floor_min_fraction: 0.01
   floor_min_height_m: 0.25
+  floor_max_tilt_deg: 45
   floor_max_planes: 3
   min_component_fraction: 0.002
   seed: 0

@@ -152,6 +152,7 @@ keys:
       floor_tolerance_m: {type: number, min: 0, required: true, doc: half thickness of a support plane (floor, turntable top); points on it or beyond it are removed}
       floor_min_fraction: {type: number, min: 0, required: true, doc: a support plane holds at least this fraction of the points}
       floor_min_height_m: {type: number, min: 0, required: true, doc: the points off a support plane lie at least this high above it (median); flat body parts do not}
+      floor_max_tilt_deg: {type: number, min: 0, default: 45, doc: "a support plane's normal towards the person is at most this far from +Y (up): a support is under the person, not on its back"}
       floor_max_planes: {type: int, min: 0, required: true, doc: at most this many support planes are removed (0 = keep floors)}
       min_component_fraction: {type: number, min: 0, required: true, doc: floating components with fewer than this fraction of the points are debris}
       seed: {type: int, required: true, doc: random seed of the point sampling and the plane search}

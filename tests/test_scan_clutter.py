@@ -42,6 +42,18 @@ def test_floor_and_turntable_removed_not_feet_or_hand(person_cloud):
     assert keep[len(P):].mean() < 0.02
 
 
+def test_flat_back_of_a_bent_person_is_no_support(person_cloud):
+    """A flat back facing up (a person bent forward) holds more points than the floor under the feet:
+    the floor goes, the back stays (a support has the person above it)."""
+    rng = np.random.default_rng(0)
+    P, _ = person_cloud(30000)
+    back = disc_points(np.array([0.0, 1.55, 0.0]), UP, 0.25, 6000, rng, 0.001)
+    floor = disc_points(np.array([0.0, P[:, 1].min() - 0.002, 0.0]), UP, 0.6, 3000, rng, 0.001)
+    keep, planes = remove_support_planes(_tilt(np.vstack([P, back, floor]), np.zeros(3)), cleaning_settings())
+    assert planes == 1
+    assert keep[len(P):len(P) + len(back)].all() and keep[len(P) + len(back):].mean() < 0.02
+
+
 def test_body_without_floor_keeps_every_point(person_cloud):
     P, _ = person_cloud(30000)
     for pts in (P, _tilt(P, P.mean(0), 40.0)):
