@@ -24,6 +24,11 @@ refine: {skin_factor: 10, free_pose: true}
 # hip-knee-ankle plane and the foot fix it (synthetic wide_walk and wide_spin: leg markers 31 -> 23 and
 # 16 -> 11 mm)
 solver:
+  # a skirt seen from below shows its inside, whose normals face the legs: by the tangent-plane test the
+  # legs are then "outside" that cloth and E_outside dragged thigh vertices up to 6 cm towards it; cloth
+  # facing away from a body vertex is no cloth over it (synthetic wide, legs' markers: registration
+  # 15.6 -> 12.9 mm, detailed 14.2 -> 13.0 mm)
+  cloth_normal_min_dot: 0.0
   pose_prior_axis_sigma:
     left_knee: [0.3, 0.02, 0.02]
     right_knee: [0.3, 0.02, 0.02]
@@ -32,6 +37,10 @@ solver:
 # the landmarks are averaged over frames (Gaussian, 25 ms): their frame-to-frame jitter otherwise bends the
 # spine and twists hidden legs (synthetic wide_walk: registration landmark error 25.3 -> 17.5 mm)
 initialisation: {landmarks: true, smooth_s: 0.025}
+# wide clothing swings: the more frames unposed into the fusion scan, the closer its inner envelope to the
+# body (every frame of a 20 fps selection instead of one every 1/3 s; synthetic wide, 0.5 s, every third
+# frame: 10 frames instead of 2, detailed landmark error 12.4 -> 11.6 mm)
+fusion: {sample_period_s: 0.05}
 eval:
   metric: landmark_to_body
   bidirectional: false

@@ -78,6 +78,7 @@ keys:
       fit_sigma_m: {type: number, min: 0, nullable: true, default: null, doc: Geman-McClure scale of E_fit (cloth farther from the body pulls little); null = squared distance}
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
       normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
+      cloth_normal_min_dot: {type: number, nullable: true, default: null, doc: "body vertices whose normal and their nearest cloth point's have a smaller dot product get no E_outside or E_fit (the inside of a skirt faces the legs: it is not cloth over them); null = no such test"}
       max_vertex_dist_m: {type: number, min: 0, required: true, doc: body vertices farther than this from the scan get no cloth term}
       max_skin_points: {type: int, min: 1, required: true, doc: skin scan points used by E_skin (random subset)}
       proxy_vertices: {type: int, min: 1, required: true, doc: model vertices used by the globals stage (joint regressor support included)}

@@ -121,3 +121,27 @@ def test_pose_prior_per_axis_overrides_the_joint_default(model):
     s["pose_prior_axis_sigma"] = {"right_knee": [0.3, 0.02]}
     with pytest.raises(UnderclothError, match="3 values"):
         pose_sigma(model, s)
+
+
+def test_cloth_facing_the_body_does_not_pull_it(model):
+    """Below the waist the scan shows only the inside of a wide skirt 4 cm off the body, its normals facing
+    the legs: by the tangent-plane test the legs are outside that cloth, so E_outside drags them towards
+    it, unless solver.cloth_normal_min_dot leaves cloth facing away from a vertex out."""
+    rng = np.random.default_rng(11)
+    beta = 0.5 * rng.normal(size=model.n_betas)
+    pose, trans = np.zeros((model.n_joints, 3)), np.zeros(3)
+    body = pose_body(model, pose, trans, beta).vertices
+    pts, face, _ = sample_surface(body, model.f, 8000, rng)
+    normals = face_normals(body, model.f)[face]
+    low = pts[:, 1] < np.quantile(body[:, 1], 0.45)
+    pts[low] += 0.04 * normals[low]
+    normals[low] *= -1.0
+    labels = low.astype(np.int64)
+    scan = Scan(points=pts, faces=None, normals=normals)
+    truth = FrameFit(pose=pose, trans=trans, beta=beta, T_Est=model.rest_shape(beta), vertices=body, faces=model.f)
+    legs = body[:, 1] < np.quantile(body[:, 1], 0.35)
+    errors = {}
+    for gate in (None, 0.0):
+        fit = refine_frame(scan, model, labels, W, dict(S, cloth_normal_min_dot=gate), truth, truth.T_Est, beta)
+        errors[gate] = np.linalg.norm(fit.vertices - body, axis=1)[legs].mean()
+    assert errors[None] > 0.01 and errors[0.0] < 0.005, errors

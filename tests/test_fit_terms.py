@@ -132,15 +132,22 @@ def test_skin_term_energy_and_reverse(setup):
     assert np.all(np.abs(lin.r) <= np.sqrt(100.0 / 10) * dist + 1e-12)
 
 
-def test_robust_fit_term_gradient_and_energy(setup):
-    """With a Geman-McClure E_fit the IRLS residuals give the robust energy's exact gradient (2 Jg^T r)."""
-    model, state, rng = setup
+def _cloth_around(model, state, rng):
+    """The linearised body, cloth points near each vertex (N, 3) with random unit normals (N, 3), fit weights (N,)."""
     n = model.n_vertices
     body = state.linearise(model)
     targets = body.vertices + rng.normal(size=(n, 3)) * 0.01
     normals = rng.normal(size=(n, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    cloth, fit_w = np.ones(n, bool), rng.random(n)
+    return body, targets, normals, rng.random(n)
+
+
+def test_robust_fit_term_gradient_and_energy(setup):
+    """With a Geman-McClure E_fit the IRLS residuals give the robust energy's exact gradient (2 Jg^T r)."""
+    model, state, rng = setup
+    n = model.n_vertices
+    body, targets, normals, fit_w = _cloth_around(model, state, rng)
+    cloth = np.ones(n, bool)
 
     def fit_of(st):
         return T.cloth_terms(st.linearise(model), targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, 0.004)[1]
@@ -193,3 +200,21 @@ def test_template_only_step_lowers_the_linearised_energy(setup):
     before = sum(t.r @ t.r for t in terms)
     after = sum(np.sum((t.r + t.JD @ dD.reshape(-1)) ** 2) for t in terms)
     assert after < before - 0.5 * pred
+
+
+def test_cloth_terms_leave_out_cloth_facing_away(setup):
+    """With body normals and a minimum dot product, vertices whose normal opposes their cloth point's get
+    neither E_outside nor E_fit; the others are as without the test."""
+    model, state, rng = setup
+    n = model.n_vertices
+    body, targets, normals, fit_w = _cloth_around(model, state, rng)
+    body_normals = np.where(rng.random(n)[:, None] < 0.5, normals, -normals)
+    cloth = np.ones(n, dtype=bool)
+    facing = np.einsum("ic,ic->i", body_normals, normals) > 0
+    gated = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, None, body_normals, 0.0)
+    only = T.cloth_terms(body, targets, normals, facing, fit_w, 100.0, 3.0, 0.01)
+    assert 0 < facing.sum() < n and sum(len(t.r) for t in gated) == facing.sum()
+    for g, o in zip(gated, only):
+        assert np.allclose(g.r, o.r) and np.isclose(g.energy, o.energy)
+    plain = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, None, body_normals, None)
+    assert sum(len(t.r) for t in plain) == n

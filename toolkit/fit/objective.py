@@ -220,12 +220,15 @@ def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np
                body_normals: np.ndarray | None = None) -> list[T.TermLin]:
     """The body-vertex terms (E_skin's reverse part, E_outside, E_fit with its geodesic weights) for the posed
     vertices of `body`, which are the model's vertices vertex_ids (M,) (None = all), with posed unit
-    normals body_normals (M, 3)."""
+    normals body_normals (M, 3) (computed on the full mesh when the cloth terms' normal test
+    solver.cloth_normal_min_dot needs them and none are given)."""
     w, s, unit = obj.w, obj.s, obj.unit
     reverse = reverse and obj.any_skin and w["skin"] > 0 and s["skin_reverse"] > 0
     cloth_on = obj.any_cloth and (w["outside"] > 0 or w["fit"] > 0)
     if not (reverse or cloth_on):
         return []
+    if cloth_on and s["cloth_normal_min_dot"] is not None and body_normals is None:
+        body_normals = vertex_normals(body.vertices, obj.model.f)
     dist, idx = obj.index.nearest(body.vertices)
     near = dist < s["max_vertex_dist_m"]
     targets, normals = obj.scan_points[idx], obj.scan_normals[idx]
@@ -242,7 +245,8 @@ def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np
             full[vertex_ids[skin_v]] = True
             fit_w = cloth_weights(obj, full)[vertex_ids]
         out.extend(T.cloth_terms(body, targets, normals, near & ~obj.scan_is_skin[idx], fit_w,
-                                 w["outside"], w["fit"], unit, s["fit_sigma_m"]))
+                                 w["outside"], w["fit"], unit, s["fit_sigma_m"], body_normals,
+                                 s["cloth_normal_min_dot"]))
     return out
 
 
@@ -279,9 +283,10 @@ def evaluate_proxy(obj: Objective, state: T.BodyState, sigma: float, n_skin: int
     body = sub_state.linearise(px.model, with_template=False)
     out = []
     n = None
-    if obj.any_skin and w["skin"] > 0:
+    if (obj.any_skin and w["skin"] > 0) or obj.s["cloth_normal_min_dot"] is not None:
         n = np.einsum("nab,nb->na", body.d_template, px.normals)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    if obj.any_skin and w["skin"] > 0:
         out.append(T.skin_vertex_term(body, n, obj.skin_points[:n_skin], w["skin"], sigma, obj.unit,
                                       obj.skin_normals[:n_skin], obj.s["normal_min_dot"]))
     out.extend(data_terms(obj, body, sigma, True, px.ids, n))

@@ -218,13 +218,18 @@ def vertex_plane_residuals(body: BodyJacobian, name: str, idx: np.ndarray, targe
 
 def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cloth: np.ndarray,
                 fit_w: np.ndarray, w_outside: float, w_fit: float, unit: float,
-                fit_sigma: float | None = None) -> tuple[TermLin, TermLin]:
+                fit_sigma: float | None = None, body_normals: np.ndarray | None = None,
+                min_dot: float | None = None) -> tuple[TermLin, TermLin]:
     """E_outside and E_fit over body vertices whose closest scan point (targets (N, 3), normals (N, 3))
     is cloth (N,) bool: outside (normal side) vertices get w_outside / N d^2, inside ones
     w_fit / N fit_w (N,) rho(d), d the distance to the scan's tangent plane, rho(d) = d^2 or, with
-    fit_sigma (metres), Geman-McClure (IRLS), so that cloth far from the body pulls little."""
+    fit_sigma (metres), Geman-McClure (IRLS), so that cloth far from the body pulls little. With
+    body_normals (N, 3) posed unit normals and min_dot, vertices facing away from their cloth point's
+    normal (dot <= min_dot: the cloth's inside, e.g. a skirt seen from the legs) get neither term."""
     n = len(targets)
     v = body.vertices
+    if body_normals is not None and min_dot is not None:
+        cloth = cloth & (np.einsum("ic,ic->i", body_normals, normals) > min_dot)
     out = outside_mask(v, targets, normals)
     d = np.einsum("ic,ic->i", normals, v - targets) / unit
     terms = []
