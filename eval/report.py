@@ -108,7 +108,8 @@ def machine_info() -> dict:
 
 def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) -> list[dict]:
     """Per-stage timings (s) from each results folder's `run.json` per sequence, with the frames its
-    registration named badly fitted: [{run, subject, sequence, timings, bad_frames}]."""
+    registration named badly fitted and those it segmented short of the data spec (`downgrades`, e.g. a
+    scan without colours): [{run, subject, sequence, timings, bad_frames, downgrades}]."""
     rows, seen = [], set()
     for m in methods:
         for subject, seq in sequences:
@@ -121,7 +122,8 @@ def read_timings(methods: list[MethodSource], sequences: list[tuple[str, str]]) 
             timings = run.get("timings") or {}
             rows.append({"run": m.label or m.out.name, "subject": subject, "sequence": seq,
                          "timings": {k: _seconds(v, path, k) for k, v in timings.items()},
-                         "bad_frames": (run.get("tracking") or {}).get("bad_frames", [])})
+                         "bad_frames": (run.get("tracking") or {}).get("bad_frames", []),
+                         "downgrades": run.get("downgrades") or {}})
     return rows
 
 
@@ -331,6 +333,10 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
         bad = [f"- {r['run']} {r['subject']}/{r['sequence']}: frames {', '.join(map(str, r['bad_frames']))}"
                for r in timings if r["bad_frames"]]
         lines += ["## Frames fitted much worse than their neighbours", "", *(bad or ["none"]), ""]
+        down = [f"- {r['run']} {r['subject']}/{r['sequence']} frame {int(f)}: {d['problem']}; {d['done']}"
+                for r in timings for f, d in sorted(r["downgrades"].items())]
+        if down:
+            lines += ["## Frames segmented without the colours their data kind has", "", *down, ""]
     lines += machine_markdown(info)
     write_json(report_dir / "results.json", json_ready(doc))
     with atomic_path(report_dir / "report.md") as tmp:

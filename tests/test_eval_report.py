@@ -13,7 +13,9 @@ def test_eval_buff_report(tmp_path, capsys, buff_layout):
     _, allcloth = buff_layout.write(tmp_path / "ac", {"detailed": 3.0})
     for k, s in enumerate(buff_layout.subjects):
         (out / s / buff_layout.seqs[0] / "run.json").write_text(json.dumps(
-            {"timings": {"segment": 1.5, "fit": 4.0}, "tracking": {"bad_frames": [7, 8] if k == 0 else []}}))
+            {"timings": {"segment": 1.5, "fit": 4.0}, "tracking": {"bad_frames": [7, 8] if k == 0 else []},
+             "downgrades": {"000004": {"file": "x.000004.ply", "problem": "no vertex colours",
+                                       "done": "every point labelled cloth"}} if k == 1 else {}}))
     rep = tmp_path / "report"
     assert main(["eval", str(out), f"allcloth={allcloth}", "--gt", str(root), "--out", str(rep)]) == 0
     assert str(rep / "report.md") in capsys.readouterr().out
@@ -25,6 +27,9 @@ def test_eval_buff_report(tmp_path, capsys, buff_layout):
     assert "## Timings per stage (s)" in md and "| 1.5 | 4.0 | 5.5 |" in md
     assert f"{out.name} {buff_layout.subjects[0]}/{buff_layout.seqs[0]}: frames 7, 8" in md
     assert md.count(": frames ") == 1
+    assert md.count("## Frames segmented without the colours their data kind has") == 1
+    assert (f"{out.name} {buff_layout.subjects[1]}/{buff_layout.seqs[0]} frame 4: no vertex colours; every point "
+            "labelled cloth") in md
     assert "## Machine and versions" in md
     table = list(csv.DictReader((rep / "buff_table_forward.csv").open()))
     assert {r["method"] for r in table} == {"naive", "allcloth/detailed", "detailed"}

@@ -82,7 +82,7 @@ def test_damaged_frame_fit_is_a_clear_error(tmp_path):
         FrameFit.load(path)
 
 
-def test_same_settings_reuse_everything_and_damaged_files_are_redone(dataset, fitted, tmp_path):
+def test_same_settings_reuse_everything_and_damaged_files_are_redone(dataset, fitted, tmp_path, caplog):
     out = tmp_path / "out"
     shutil.copytree(fitted, out)
     seq_dir = out / "00001" / SEQ
@@ -93,6 +93,15 @@ def test_same_settings_reuse_everything_and_damaged_files_are_redone(dataset, fi
     run = fit_path(dataset, out, FitOptions(**BASE))[0]
     assert run["reused"]["registration"] == 1 and run["registered"] == [1, 2]
     assert _contents(seq_dir) == _contents(fitted / "00001" / SEQ)
+
+    cut, short = seq_dir / "labels" / "labels.000001.npy", seq_dir / "labels" / "labels.000002.npy"
+    cut.write_bytes(cut.read_bytes()[:-10])
+    np.save(short, np.load(short)[:-1])
+    run = fit_path(dataset, out, FitOptions(**BASE))[0]
+    assert run["reused"]["registration"] == 2 and run["reused"]["segmentation"] == 0
+    assert all(any(str(p) in m and "damaged labels" in m for m in caplog.messages) for p in (cut, short))
+    assert _contents(seq_dir) == _contents(fitted / "00001" / SEQ)
+    assert fit_path(dataset, out, FitOptions(**BASE))[0]["reused"]["segmentation"] == 2
 
 
 @pytest.mark.parametrize("change, first_redone", [

@@ -29,7 +29,8 @@ from toolkit.fusion import sample_frames
 from toolkit.provenance import file_stamp, prepare_stage, run_lock, stage_keys
 from toolkit.results import DETAILED, FUSION, REGISTRATION, ResultsLayout
 from toolkit.segment.sequence import sequence_appearance, sequence_geometry
-from toolkit.tasks import build_fusion, cached_model, refine_frames, segment_frames, stage_weights
+from toolkit.tasks import (appearance_frame, build_fusion, cached_model, refine_frames, segment_frames,
+                           stage_weights)
 from toolkit.tracking import register_sequence
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,8 @@ class FitOptions:
 
 @dataclass
 class StageLog:
-    """What a stage did: wall seconds, frames fitted and skipped (already done), warnings."""
+    """What a stage did: wall seconds, frames fitted and skipped (already done), warnings, and per frame
+    the points cleaned away and what was done short of the data spec (downgrades)."""
 
     seconds: float = 0.0
     fitted: int = 0
@@ -68,6 +70,7 @@ class StageLog:
     energies: dict = field(default_factory=dict)
     fit_seconds: list = field(default_factory=list)
     cleaning: dict = field(default_factory=dict)
+    downgrades: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -168,17 +171,25 @@ def _registration(job: SequenceJob, seq) -> StageLog:
 
 
 def _segmentation(job: SequenceJob, seq) -> StageLog:
-    """Stage 2: the sequence's colour model (or its geometry without colour) here, then every frame's labels."""
+    """Stage 2: the sequence's colour model (or its geometry without colour) here, then every frame's labels;
+    the frames whose labels were made without the colours the dataset kind has (`downgrades`)."""
     st, o, spec = StageLog(), job.options, job.ref.spec["segmentation"]
+    first = appearance_frame(seq, job.layout, job.done)
     if not o.all_cloth:
         model = cached_model(job.model_name)
-        if sequence_appearance(seq, job.layout, job.layout, model, spec, job.done[0]) is None:
+        if sequence_appearance(seq, job.layout, job.layout, model, spec, first) is None:
             sequence_geometry(seq, job.layout, job.layout, model, spec, job.done)
     parts = chunks(job.done, math.ceil(len(job.done) / job.run_kw["workers"]))
-    res = run_tasks(segment_frames, [(job.ref, c, job.layout, job.model_name, o.all_cloth, o.force, job.done[0],
-                                      job.done) for c in parts],
+    res = run_tasks(segment_frames, [(job.ref, c, job.layout, job.model_name, o.all_cloth, o.force, o.strict,
+                                      first, job.done) for c in parts],
                     desc="segmentation", sizes=[len(c) for c in parts], unit="frame", **job.run_kw)
-    st.fitted = sum(len(r) for r in res)
+    for r in (r for rows in res for r in rows):
+        st.reused += bool(r.get("reused"))
+        d = r.get("downgrade")
+        if d:
+            st.downgrades[f"{r['frame']:06d}"] = d
+            st.warnings.append(f"frame {r['frame']:06d}: {d['file']}: {d['problem']}; {d['done']}")
+    st.fitted = sum(len(rows) for rows in res) - st.reused
     return st
 
 
@@ -252,6 +263,7 @@ def _run_record(job: SequenceJob, seq, stages: dict[str, StageLog], fusion_frame
         "warnings": [w for v in stages.values() for w in v.warnings],
         "reused": {k: v.reused for k, v in stages.items()},
         "cleaning": stages["registration"].cleaning,
+        "downgrades": stages["segmentation"].downgrades,
         "tracking": job.tracking,
     }
 

@@ -37,6 +37,7 @@ from toolkit.io_atomic import write_npy
 from toolkit.results import DETAILED, REGISTRATION, ResultsLayout
 from toolkit.scan import Scan, write_ply
 from toolkit.scan.cache import cached_clean_scan
+from toolkit.segment.appearance import CLASS_NAMES
 from toolkit.segment.frame import CLOTH
 from toolkit.segment.prior import semantic_prior
 from toolkit.segment.sequence import segment_and_write, sequence_appearance, sequence_geometry
@@ -176,11 +177,56 @@ def register_chunk(ref: SequenceRef, frames: list[int], layout: ResultsLayout, m
     return results
 
 
+def appearance_frame(seq, layout: ResultsLayout, frames: list[int]) -> int:
+    """The frame the sequence's colour model is fitted on: the first of frames whose cleaned scan has
+    colours; the first frame when none has or the dataset kind has no colour."""
+    if seq.dataset.spec["colour"]:
+        return next((f for f in frames if cleaned_scan(seq, layout, f).colors is not None), frames[0])
+    return frames[0]
+
+
+def intact_labels(layout: ResultsLayout, frame: int, scan: Scan) -> bool:
+    """Whether the frame's labels file is there and whole: one label of CLASS_NAMES per vertex of the
+    scan's file. A damaged one (cut short, another length, other values) is warned about and redone."""
+    path = layout.labels(frame)
+    if not path.is_file():
+        return False
+    try:
+        labels = np.load(path, allow_pickle=False)
+        whole = (labels.shape == (scan.source_points,) and labels.dtype.kind in "iu"
+                 and 0 <= labels.min() and labels.max() < len(CLASS_NAMES))
+        problem = "" if whole else f"{labels.dtype} {labels.shape} for {scan.source_points} scan vertices"
+    except (OSError, ValueError, EOFError) as exc:
+        problem = str(exc) or type(exc).__name__
+    if problem:
+        log.warning("%s: damaged labels (%s); redoing them", path, problem)
+    return not problem
+
+
+def colour_downgrade(ref: SequenceRef, scan: Scan, all_cloth: bool, by_geometry: bool, strict: bool) -> dict | None:
+    """A frame's run.json `downgrades` entry when its scan has no colours although the dataset kind finds
+    skin from colour (spec `colour: true`): {file, problem, done}, done what was done instead (every point
+    labelled cloth, or, when no scan of the sequence has colours, by_geometry: skin from geometry and
+    time); None when nothing is downgraded (the scan has colours, the kind has none, or all_cloth). With
+    strict an UnderclothError naming the file and the fix instead."""
+    if all_cloth or not ref.spec["colour"] or scan.colors is not None:
+        return None
+    done = ("skin found from geometry and time (no scan of the sequence has colours)" if by_geometry
+            else "every point labelled cloth")
+    if strict:
+        raise UnderclothError(f"{scan.path}: the scan has no vertex colours, but the dataset kind '{ref.kind}' finds "
+                              "skin from colour; re-export it with per-vertex colours, leave the frame out with "
+                              "--frames, fit it as untextured (--spec inria), or run without --strict (then "
+                              f"{done}, recorded in run.json's downgrades)")
+    return {"file": scan.path, "problem": "no vertex colours", "done": done}
+
+
 def segment_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
-                   force: bool, first: int, done: list[int]) -> list[dict]:
+                   force: bool, strict: bool, first: int, done: list[int]) -> list[dict]:
     """Stage 2 task: per-frame MRF labels of the scan's vertices (file order) from the registered template
-    (from colour, or from geometry and time over the registered frames `done` for untextured scans);
-    the sequence's first frame also gets the labelled preview PNG."""
+    (from colour, the colour model fitted on frame `first`, or from geometry and time over the registered
+    frames `done` for untextured scans); frame `first` also gets the labelled preview PNG. Every registered frame's summary, with
+    'reused' for intact labels kept and its `colour_downgrade` (strict: an error) if any."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec["segmentation"]
     appearance = None if all_cloth else sequence_appearance(seq, layout, layout, model, spec, first)
@@ -189,11 +235,16 @@ def segment_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, m
     prior, edges = semantic_prior(model, spec), mesh_edges(model.f)
     results = []
     for frame in ticking(frames):
-        if (layout.labels(frame).is_file() and not force) or not layout.is_done(REGISTRATION, frame):
+        if not layout.is_done(REGISTRATION, frame):
             continue
-        summary = segment_and_write(seq, frame, layout, layout, model, spec, appearance, prior, edges, all_cloth,
-                                    with_preview=frame == first, geometry=geometry)
-        results.append({"frame": frame, **summary})
+        scan = cleaned_scan(seq, layout, frame)
+        downgrade = colour_downgrade(ref, scan, all_cloth, geometry is not None, strict)
+        summary = {"frame": frame} | ({"downgrade": downgrade} if downgrade else {})
+        if intact_labels(layout, frame, scan) and not force:
+            results.append(summary | {"reused": True})
+            continue
+        results.append(summary | segment_and_write(seq, frame, layout, layout, model, spec, appearance, prior, edges,
+                                                   all_cloth, with_preview=frame == first, geometry=geometry))
     return results
 
 

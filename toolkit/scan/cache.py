@@ -48,7 +48,7 @@ def _read(path: Path, cache: Path, units: str, key: str) -> Scan | None:
         return None
     return Scan(points=d["points"], faces=d["faces"] if d["faces"].size else None, normals=d["normals"],
                 colors=d["colors"] if d["colors"].size else None, path=str(path), units=units,
-                source_index=d["source_index"],
+                source_index=d["source_index"], source_points=int(d["source_points"]),
                 cleaning=dict(zip(d["cleaning_names"].tolist(), map(int, d["cleaning_counts"]))))
 
 
@@ -64,7 +64,7 @@ def cached_clean_scan(path: str | Path, cache: str | Path, units: str, settings:
         write_npz(cache, compressed=False, key=np.array(key), points=scan.points,
                   faces=np.zeros((0, 3), np.int64) if scan.faces is None else scan.faces, normals=scan.normals,
                   colors=np.zeros((0, 3)) if scan.colors is None else scan.colors,
-                  source_index=scan.source_index,
+                  source_index=scan.source_index, source_points=np.int64(scan.source_points),
                   cleaning_names=np.array(names, dtype=str),
                   cleaning_counts=np.array([scan.cleaning[k] for k in names], dtype=np.int64))
     return scan

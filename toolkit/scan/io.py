@@ -29,8 +29,9 @@ class Scan:
     normals (P, 3) unit, outward; colors (P, 3) float in [0, 1] or None;
     path the source file; units the file's units; source_index (P,) int64
     index of each point in the file (labels files index the file's vertices:
-    `labels[scan.source_index]` follows cleaning and downsampling); cleaning
-    the number of points removed per kind by `clean_scan` (empty before).
+    `labels[scan.source_index]` follows cleaning and downsampling); source_points
+    the number of vertices in the file (the length of its labels files);
+    cleaning the number of points removed per kind by `clean_scan` (empty before).
     """
 
     points: np.ndarray
@@ -40,6 +41,7 @@ class Scan:
     path: str = ""
     units: str = "m"
     source_index: np.ndarray = field(default=None)
+    source_points: int | None = None
     cleaning: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -51,6 +53,8 @@ class Scan:
             self.colors = np.asarray(self.colors, dtype=np.float64)
         if self.source_index is None:
             self.source_index = np.arange(len(self.points), dtype=np.int64)
+        if self.source_points is None:
+            self.source_points = len(self.points)
 
     @property
     def n_points(self) -> int:
