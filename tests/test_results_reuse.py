@@ -3,6 +3,7 @@ file is redone, a setting that changes a result (spec weights, --all-cloth, --mo
 the stages it affects, a fit interrupted mid-stage (Ctrl-C, kill -9) resumes to the same results, and
 two runs never write one results folder at once."""
 
+import json
 import os
 import shutil
 import signal
@@ -17,7 +18,7 @@ import pytest
 from toolkit.body.model import load_model
 from toolkit.errors import UnderclothError
 from toolkit.fit.frame import FrameFit
-from toolkit.pipeline import FitOptions, fit_path
+from toolkit.pipeline import FitOptions, fit_path, run_baselines
 from toolkit.provenance import LOCK
 from toolkit.synth.generate import SynthConfig, generate
 
@@ -141,6 +142,34 @@ def test_a_changed_setting_redoes_what_it_affects(dataset, fitted, tmp_path, cha
         mine = _contents(seq_dir)
         assert {k: v for k, v in mine.items() if k.startswith("detailed/")} == {
             k: v for k, v in fresh.items() if k.startswith("detailed/")}
+
+
+def test_baselines_are_redone_with_what_they_are_made_from(dataset, fitted, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(fitted, out)
+    seq_dir, name = out / "00001" / SEQ, f"00001/{SEQ}/"
+    assert run_baselines(out) == {name + "naive": 2, name + "visible_skin": 2}
+    assert run_baselines(out) == {name + "naive": 0, name + "visible_skin": 0}
+    record = seq_dir / "provenance.json"
+    assert {"naive", "visible_skin"} <= set(json.loads(record.read_text())["stages"])
+    naive, skin = _contents(seq_dir / "naive"), _contents(seq_dir / "visible_skin")
+
+    fit_path(dataset, out, FitOptions(**BASE, all_cloth=True))  # new labels: visible_skin goes with the old ones
+    assert not (seq_dir / "visible_skin").exists() and _contents(seq_dir / "naive") == naive
+    assert run_baselines(out) == {name + "naive": 0, name + "visible_skin": 2}
+    assert _contents(seq_dir / "visible_skin") != skin
+    fresh = tmp_path / "fresh"
+    shutil.copytree(out, fresh)
+    run_baselines(fresh, ("visible_skin",), force=True)
+    assert _contents(seq_dir / "visible_skin") == _contents(fresh / "00001" / SEQ / "visible_skin")
+
+    stages = json.loads(record.read_text())["stages"]
+    record.write_text(json.dumps({"stages": {**stages, "naive": "made with other settings"}}))
+    assert run_baselines(out, ("naive",)) == {name + "naive": 2}
+    del stages["registration"]
+    record.write_text(json.dumps({"stages": stages}))
+    with pytest.raises(UnderclothError, match="no record of the settings that made its registration"):
+        run_baselines(out, ("naive",))
 
 
 def _start_fit(dataset, out):

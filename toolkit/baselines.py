@@ -7,8 +7,9 @@
 - `visible_skin` (supplementary 3.3): the model fitted to the skin-labelled points only, no clothing
   terms (l_outside = l_fit = 0); it goes wrong where skin is occluded.
 
-Both read the registration and labels of a finished `undercloth fit` run and write
-`<out>/<subject>/<seq>/<baseline>/<seq>.<NNNNNN>.ply` (+ .npz).
+Both read the registration (and visible_skin the labels) of a finished `undercloth fit` run and write
+`<out>/<subject>/<seq>/<baseline>/<seq>.<NNNNNN>.ply` (+ .npz), reused only while the stage they are made
+from is (toolkit.provenance).
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from toolkit.executor import ticking
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import register_frame
 from toolkit.results import ResultsLayout
-from toolkit.tasks import cached_model, cleaned_scan, frame_labels
+from toolkit.tasks import cached_model, cleaned_scan, frame_labels, intact_fit
 
-BASELINES = ("naive", "visible_skin")
+BUILT_ON = {"naive": "registration", "visible_skin": "segmentation"}  # the stage whose outputs each is made from
+BASELINES = tuple(BUILT_ON)
 
 
 def parametric(fit: FrameFit, model) -> FrameFit:
@@ -58,8 +60,9 @@ def baseline_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, 
     model, spec = cached_model(model_name), ref.spec
     done = []
     for frame in ticking(frames):
-        reg_path = layout.registration(frame)
-        if (layout.is_done(which, frame) and not force) or not reg_path.is_file():
+        reg_path, path = layout.registration(frame), layout.frame_file(which, frame)
+        finished = layout.is_done(which, frame) and not force and intact_fit(path) is not None
+        if finished or not reg_path.is_file():
             continue
         reg = FrameFit.load(reg_path)
         scan = None if which == "naive" and spec["colour"] else cleaned_scan(seq, layout, frame)
@@ -67,6 +70,6 @@ def baseline_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, 
             fit = fit_naive(scan, model, spec, reg)
         else:
             fit = fit_visible_skin(scan, model, spec, reg, frame_labels(layout, frame, scan))
-        parametric(fit, model).save(layout.frame_file(which, frame), units=seq.units)
+        parametric(fit, model).save(path, units=seq.units)
         done.append(frame)
     return done

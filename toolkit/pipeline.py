@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.baselines import BASELINES, baseline_frames
+from toolkit.baselines import BASELINES, BUILT_ON, baseline_frames
 from toolkit.body.model import SHIPPED, resolve_model_path
 from toolkit.datasets import Dataset, SequenceRef
 from toolkit.errors import UnderclothError
 from toolkit.executor import check_cluster, chunks, run_concurrently, run_tasks, slots
 from toolkit.fusion import sample_frames
-from toolkit.provenance import file_stamp, prepare_stage, run_lock, stage_keys
+from toolkit.provenance import baseline_keys, file_stamp, prepare_stage, run_lock, stage_keys
 from toolkit.results import DETAILED, FUSION, REGISTRATION, ResultsLayout
 from toolkit.segment.sequence import sequence_appearance, sequence_geometry
 from toolkit.tasks import (appearance_frame, build_fusion, cached_model, refine_frames, segment_frames,
@@ -228,10 +228,13 @@ def _stage_keys(job: SequenceJob, seq) -> dict[str, str]:
 
 
 def _stage_outputs(layout: ResultsLayout) -> dict[str, list[Path]]:
-    """What each stage writes (the baselines derive from the registrations)."""
-    return {"registration": [layout.method_dir(m) for m in (REGISTRATION, *BASELINES)],
-            "segmentation": [layout.labels_dir], "fusion": [layout.method_dir(FUSION)],
-            "refinement": [layout.method_dir(DETAILED)]}
+    """What each stage and baseline writes; a stage's outputs include the baselines made from them."""
+    outputs = {"registration": [layout.method_dir(REGISTRATION)], "segmentation": [layout.labels_dir],
+               "fusion": [layout.method_dir(FUSION)], "refinement": [layout.method_dir(DETAILED)]}
+    for name, stage in BUILT_ON.items():
+        outputs[stage].append(layout.method_dir(name))
+        outputs[name] = [layout.method_dir(name)]
+    return outputs
 
 
 def _timed(job: SequenceJob, name: str, stage, *args) -> StageLog:
@@ -309,17 +312,22 @@ def fit_path(path: str | Path, out: str | Path, options: FitOptions, subject: st
 
 def run_baselines(results: str | Path, which: tuple[str, ...] = BASELINES, workers: int = 1,
                   scheduler: str = "local", force: bool = False) -> dict:
-    """Write the baselines for every fitted sequence under a results folder; returns frames per sequence."""
+    """Write the baselines for every fitted sequence under a results folder (what is there is reused while
+    the stage it is made from is: toolkit.provenance); returns frames written per sequence and baseline."""
     written = {}
     for layout in ResultsLayout.runs(Path(results).absolute()):
         run = layout.read_run()
         ds = Dataset(run["dataset"], units=run["units"], kind=run.get("spec"))
         ref = SequenceRef.of(ds.sequence(run["subject"], run["sequence"]))
         frames = run["registered"]
-        for name in which:
-            parts = chunks(frames, math.ceil(len(frames) / slots(workers, scheduler)))
-            res = run_tasks(baseline_frames, [(ref, c, layout, run["model"], name, force) for c in parts],
-                            workers=workers, scheduler=scheduler, desc=name, sizes=[len(c) for c in parts],
-                            unit="frame")
-            written[f"{run['subject']}/{run['sequence']}/{name}"] = sum(len(r) for r in res)
+        with run_lock(layout.folder):
+            keys = baseline_keys(layout.folder, {name: BUILT_ON[name] for name in which})
+            outputs = _stage_outputs(layout)
+            for name in which:
+                prepare_stage(layout.folder, name, keys, outputs)
+                parts = chunks(frames, math.ceil(len(frames) / slots(workers, scheduler)))
+                res = run_tasks(baseline_frames, [(ref, c, layout, run["model"], name, force) for c in parts],
+                                workers=workers, scheduler=scheduler, desc=name, sizes=[len(c) for c in parts],
+                                unit="frame")
+                written[f"{run['subject']}/{run['sequence']}/{name}"] = sum(len(r) for r in res)
     return written

@@ -8,11 +8,21 @@ Each stage of `undercloth fit` has a key: a hash of everything that decides its 
     segmentation  the registration key and --all-cloth
     fusion        the segmentation key and the fusion point budget
     refinement    the fusion key
+    a baseline    the recorded key of the stage whose outputs it is made from (toolkit.baselines.BUILT_ON)
+
+The registration key covers all selected frames, not each frame: a frame's registration depends on its
+warm-start chain (the key frames before it, the bridge frames between them, its chunk), but also on the
+re-fit of badly fitted frames, whose test compares each frame's fit with the median of the whole
+selection (toolkit.tracking). A frame whose chain another `--frames` leaves as it was may still be
+re-fitted, or not, in the new selection, which only registering that selection tells; a key per frame
+would need the fits before re-fit kept beside the final ones and the re-fits redone on the new
+selection. So another frame selection redoes every registration.
 
 The keys are recorded in `<sequence results>/provenance.json` when a stage starts. Finished outputs
 are reused only under the key that made them: a stage whose recorded key differs from this run's (or
 whose outputs carry no record) is stale, and its outputs and those of every later stage are removed
-and redone. `run_lock` keeps a second run out of a results folder while one writes there.
+and redone (a baseline has no later stage). `run_lock` keeps a second run out of a results folder
+while one writes there.
 """
 
 from __future__ import annotations
@@ -66,14 +76,25 @@ def stage_keys(spec: dict, model: list, frames: list[int], chunk: int, inputs: l
     return keys
 
 
+def baseline_keys(folder: Path, built_on: dict[str, str]) -> dict[str, str]:
+    """The key of each baseline {name: the stage it is made from} in a sequence's results `folder`, from
+    the key recorded there for that stage."""
+    record = _read_record(folder)
+    missing = sorted({stage for stage in built_on.values() if stage not in record})
+    if missing:
+        raise UnderclothError(f"{folder}: no record of the settings that made its {', '.join(missing)} "
+                              f"({RECORD}); run `undercloth fit` into it again before the baselines")
+    return {name: digest({"after": record[stage], "baseline": name}) for name, stage in built_on.items()}
+
+
 def prepare_stage(folder: Path, stage: str, keys: dict[str, str], outputs: dict[str, list[Path]]) -> bool:
-    """Before `stage` runs in a sequence's results `folder`: if its recorded key is not this run's, remove
-    the outputs (`outputs[stage]`: folders and files) of it and of every later stage; then record this
-    run's key. Returns whether anything was removed."""
+    """Before `stage` (a stage or a baseline) runs in a sequence's results `folder`: if its recorded key is
+    not this run's, remove the outputs (`outputs[stage]`: folders and files) of it and of every later
+    stage; then record this run's key. Returns whether anything was removed."""
     record = _read_record(folder)
     stale = record.get(stage) != keys[stage] and any(p.exists() for p in outputs[stage])
     if stale:
-        later = STAGES[STAGES.index(stage):]
+        later = STAGES[STAGES.index(stage):] if stage in STAGES else (stage,)
         log.warning("%s: results of the %s stage were made with other settings; redoing %s", folder, stage,
                     ", ".join(later))
         for name in later:

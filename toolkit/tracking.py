@@ -23,12 +23,13 @@ from typing import Callable
 
 import numpy as np
 
+from toolkit.baselines import BASELINES
 from toolkit.errors import UnderclothError
 from toolkit.executor import chunks, run_tasks, tick, ticking
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.landmarks import sequence_landmarks
 from toolkit.fit.quality import outliers
-from toolkit.results import REGISTRATION
+from toolkit.results import DETAILED, REGISTRATION
 from toolkit.tasks import (Registered, cached_model, cleaned_scan, frame_quality_of, intact_fit, register_and_save,
                            register_chunk, register_scan)
 
@@ -233,9 +234,11 @@ def _per_frame(ref, frames: list[int], layout, results: list[dict], previous: di
 
 def invalidate(layout, frames: list[int]) -> None:
     """Remove what the later stages made from the old registrations of frames (re-fitted now): their
-    labels, posed fusion meshes and detailed bodies, and the fusion mesh, so the next stages redo them."""
+    labels, posed fusion meshes, detailed and baseline bodies, and the fusion mesh, so the next stages
+    redo them."""
     paths = [layout.fusion_mesh] if frames else []
     for f in frames:
-        paths += [layout.labels(f), layout.posed_fusion(f), layout.detailed(f), layout.detailed(f, "ply")]
+        paths += [layout.labels(f), layout.posed_fusion(f)]
+        paths += [layout.frame_file(m, f, ext) for m in (DETAILED, *BASELINES) for ext in ("npz", "ply")]
     for path in paths:
         path.unlink(missing_ok=True)
