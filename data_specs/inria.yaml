@@ -34,8 +34,10 @@ solver:
     right_knee: [0.3, 0.02, 0.02]
     left_ankle: [0.3, 0.05, 0.05]
     right_ankle: [0.3, 0.05, 0.05]
-# the landmarks are averaged over frames (Gaussian, 25 ms): their frame-to-frame jitter otherwise bends the
-# spine and twists hidden legs (synthetic wide_walk: registration landmark error 25.3 -> 17.5 mm)
+# the landmarks are smoothed over frames (a locally linear fit, Gaussian weights, 25 ms): their frame-to-frame
+# jitter otherwise bends the spine and twists hidden legs (synthetic wide_walk: registration landmark error
+# 25.3 -> 17.5 mm); a line, not a mean, so that the first and last frames do not lag behind a moving foot
+# (synthetic wide: detailed landmark error 11.4 -> 10.9 mm)
 initialisation: {landmarks: true, smooth_s: 0.025}
 # wide clothing swings: the more frames unposed into the fusion scan, the closer its inner envelope to the
 # body (every frame of a 20 fps selection instead of one every 1/3 s; synthetic wide, 0.5 s, every third

@@ -28,3 +28,18 @@ def test_unknown_landmarks_are_filled_from_neighbours_only_within_reach():
     np.testing.assert_allclose(out[4, 0], 1.0)
     pos[:, 0] = np.nan
     assert np.isnan(smooth_landmarks(pos, t, 0.02)).all()
+
+
+def test_the_ends_of_a_moving_joint_do_not_lag():
+    """At the first and last frames (and beside a gap) the neighbours lie on one side: a joint moving at
+    constant speed is kept where it is, not pulled towards its neighbours' mean."""
+    t = np.arange(30) / 60.0
+    pos = np.zeros((30, 1, 3))
+    pos[:, 0, 0] = 1.5 * t  # a foot at 1.5 m/s
+    pos[10:14, 0] = np.nan
+    out = smooth_landmarks(pos, t, 0.025)
+    known = np.isfinite(pos[:, 0, 0])
+    np.testing.assert_allclose(out[known, 0, 0], pos[known, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(out[10:14, 0, 0], 1.5 * t[10:14], atol=1e-9)  # filled along the line
+    lagged = np.exp(-0.5 * ((t[:8] - t[0]) / 0.025) ** 2)
+    assert abs((lagged * pos[:8, 0, 0]).sum() / lagged.sum() - pos[0, 0, 0]) > 0.01  # what a mean would give
