@@ -45,6 +45,9 @@ solver:
   flip_skin_points: 3000
   cpl_vertex: 0.1
   cpl_part_factor: {head: 10, hands: 10, feet: 10}
+  # socks hold the feet, far from any skin: out-of-model soccer outfit 2.46 -> 2.42 mm, underwear 1.32 -> 1.28
+  # (feet 3.2-3.4 -> 2.9-3.1); 1.0 gave 2.38 / 1.24 but in-model soccer feet 1.78 -> 1.85 (README, "Measured")
+  fit_weight_floor: {feet: 0.5}
   pose_prior_sigma: {default: 0.3}
   iterations_flip: 4
   iterations_joints: 5
@@ -117,7 +120,10 @@ cleaning:
   floor_max_planes: 3
   min_component_fraction: 0.002
   seed: 0
-fusion: {sample_period_s: 0.3333333333333333}
+# fusion from the mean shape as well: the registrations' betas (fitted to the clothed scans as if naked) start
+# it at loose cloth, where E_fit may hold it (out-of-model t-shirt and long pants: torso 6.4 -> 5.8 mm); the mean
+# shape alone can end in a worse minimum when the person is far from it, so the fit of lower energy is kept
+fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean, registrations]}
 segmentation:
   fit_points: 20000
   max_modes: 8

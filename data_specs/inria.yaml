@@ -29,6 +29,8 @@ solver:
   # facing away from a body vertex is no cloth over it (synthetic wide, legs' markers: registration
   # 15.6 -> 12.9 mm, detailed 14.2 -> 13.0 mm)
   cloth_normal_min_dot: 0.0
+  # BUFF's E_fit floor on the feet (and its second fusion start, below) is not measured on untextured data
+  fit_weight_floor: {}
   pose_prior_axis_sigma:
     left_knee: [0.3, 0.02, 0.02]
     right_knee: [0.3, 0.02, 0.02]
@@ -42,7 +44,7 @@ initialisation: {landmarks: true, smooth_s: 0.025}
 # wide clothing swings: the more frames unposed into the fusion scan, the closer its inner envelope to the
 # body (every frame of a 20 fps selection instead of one every 1/3 s; synthetic wide, 0.5 s, every third
 # frame: 10 frames instead of 2, detailed landmark error 12.4 -> 11.6 mm)
-fusion: {sample_period_s: 0.05}
+fusion: {sample_period_s: 0.05, start_shapes: [registrations]}
 eval:
   metric: landmark_to_body
   bidirectional: false

@@ -75,6 +75,7 @@ keys:
       length_unit_m: {type: number, min: 0, required: true, doc: length unit of the data and coupling residuals (balances them against the priors)}
       sigma_m: {type: list, items: {type: number}, required: true, doc: Geman-McClure scale of E_skin, annealed over the first globals iterations}
       tau_m: {type: number, min: 0, required: true, doc: E_fit weight exp(-geodesic distance to skin / tau)}
+      fit_weight_floor: {type: map, values: {type: number, min: 0}, default: {}, doc: "per semantic body part, the smallest E_fit weight of its vertices however far from skin (E_fit's weight is max(exp(-d_geo / tau), this); 0 elsewhere): cloth tight on the body far from any skin (socks) then holds it, fit_sigma_m keeping loose cloth from pulling much"}
       fit_sigma_m: {type: number, min: 0, nullable: true, default: null, doc: Geman-McClure scale of E_fit (cloth farther from the body pulls little); null = squared distance}
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
       normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
@@ -162,6 +163,7 @@ keys:
     required: true
     keys:
       sample_period_s: {type: number, min: 0, required: true, doc: one frame every this many seconds goes into the fusion scan}
+      start_shapes: {type: list, items: {type: str, enum: [mean, registrations]}, default: [registrations], doc: "the fusion mesh is fitted from each of these betas and the fit of lowest energy kept: mean, the model's mean shape; registrations, the mean of the registrations' betas (fitted to the clothed scans as if naked, so too fat by the clothing: E_fit's robust cost may then hold the body at loose cloth)"}
   segmentation:
     type: dict
     required: true

@@ -145,3 +145,51 @@ def test_cloth_facing_the_body_does_not_pull_it(model):
         fit = refine_frame(scan, model, labels, W, dict(S, cloth_normal_min_dot=gate), truth, truth.T_Est, beta)
         errors[gate] = np.linalg.norm(fit.vertices - body, axis=1)[legs].mean()
     assert errors[None] > 0.01 and errors[0.0] < 0.005, errors
+
+
+def test_fit_weight_floor_holds_tight_cloth_far_from_skin(model):
+    """E_fit's weight is exp(-d_geo / tau) from the skin, at least the part's floor: with skin on the head
+    only, the feet get the floor, other parts far from the head stay near 0, and unknown parts are refused."""
+    from toolkit.body.parts import semantic_groups
+    from toolkit.fit.objective import cloth_weights, objective
+
+    frame = synthetic_frame(model, np.random.default_rng(4), 3000, yaw=0.0, pose_scale=0.0)
+    some_skin = np.arange(frame.scan.n_points) % 2 == 0
+    groups = semantic_groups(model)
+    head, feet = groups["head"], groups["feet"]
+
+    def weights(floor):
+        obj = objective(frame.scan, model, some_skin, W, dict(S, fit_weight_floor=floor), hold_pose=True,
+                        hold_beta=True)
+        return cloth_weights(obj, head)
+
+    plain, floored = weights({}), weights({"feet": 0.5})
+    assert plain[feet].max() < 0.01 and plain[head].min() > 0.99
+    assert np.allclose(floored[feet], 0.5)
+    assert np.array_equal(floored[~feet], plain[~feet])
+    with pytest.raises(UnderclothError, match="fit_weight_floor: unknown body part 'toes'"):
+        weights({"toes": 1.0})
+
+
+def test_fusion_mesh_keeps_the_start_of_lowest_energy(model):
+    """A person far from the mean shape under clothing: fitted from the mean shape alone the fusion mesh ends
+    in a worse minimum (higher energy, larger error) than from a start near them; of both starts the fit of
+    lower energy is kept."""
+    from eval.bench.bm_fit import cloth_thickness
+    from toolkit.geometry import vertex_normals
+    from toolkit.tasks import fusion_mesh_from
+
+    rng = np.random.default_rng(3)
+    beta = rng.normal(size=model.n_betas) * 0.8
+    body = pose_body(model, None, None, beta).vertices
+    vlabel, thick = cloth_thickness(model)
+    outer = body + vertex_normals(body, model.f) * thick[:, None]
+    pts, face, bary = sample_surface(outer, model.f, 6000, rng)
+    labels = vlabel[model.f[face]][np.arange(len(pts)), np.argmax(bary, axis=1)]
+    scan = Scan(points=pts, faces=None, normals=face_normals(outer, model.f)[face])
+    near = 0.8 * beta
+    fits = [fit_fusion_mesh(scan, model, labels, W, S, beta=b) for b in (np.zeros(model.n_betas), near)]
+    errors = [point_distances(body, f.vertices, model.f).mean() for f in fits]
+    assert fits[0].energies["total"] > fits[1].energies["total"] and errors[0] > errors[1]
+    kept = fusion_mesh_from(scan, model, labels, W, S, [np.zeros(model.n_betas), near])
+    assert np.array_equal(kept.T_Est, fits[1].T_Est)

@@ -86,3 +86,14 @@ def test_all_cloth_ablation_takes_the_spec_all_cloth_weights():
     ablation["skin"] = -1.0
     assert spec["weights"]["skin"] == 100  # a copy
     assert stage_weights({"weights": {"fit": 3}, "all_cloth_weights": {}}, True) == {"fit": 3}
+
+
+def test_fusion_start_shapes_follow_the_spec():
+    from toolkit.specs import load_spec
+    from toolkit.tasks import fusion_start_shapes
+
+    betas = [np.array([1.0, 2.0]), np.array([3.0, 0.0])]
+    starts = fusion_start_shapes({"start_shapes": ["mean", "registrations"]}, betas)
+    assert np.array_equal(starts[0], [0.0, 0.0]) and np.array_equal(starts[1], [2.0, 1.0])
+    assert load_spec("synthetic_buff")["fusion"]["start_shapes"] == ["mean", "registrations"]
+    assert load_spec("synthetic_inria")["fusion"]["start_shapes"] == ["registrations"]

@@ -266,9 +266,25 @@ def _fusion_scan(seq, frames: list[int], layout: ResultsLayout, model, all_cloth
     return merge(parts, max_points), betas
 
 
+def fusion_start_shapes(fusion: dict, betas: list[np.ndarray]) -> list[np.ndarray]:
+    """The betas (B,) the fusion mesh is fitted from (the spec's `fusion.start_shapes`, in order): `mean` the
+    model's mean shape (zeros), `registrations` the mean of the registrations' betas (B,) each, fitted to
+    the clothed scans as if naked and so carrying the clothing's thickness."""
+    mean = np.mean(betas, axis=0)
+    return [mean if name == "registrations" else np.zeros_like(mean) for name in fusion["start_shapes"]]
+
+
+def fusion_mesh_from(canon: Scan, model, labels: np.ndarray, weights: dict, settings: dict,
+                     starts: list[np.ndarray]) -> FrameFit:
+    """Stage 4 from each start beta (B,) of `starts`: the fusion mesh fit of lowest energy."""
+    fits = [fit_fusion_mesh(canon, model, labels, weights, settings, beta=beta) for beta in starts]
+    return min(fits, key=lambda fit: fit.energies["total"])
+
+
 def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
                  max_points: int, force: bool) -> dict:
-    """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it."""
+    """Stages 3-4 task: the fusion scan (zero pose) from the sampled frames, then T_Fu and beta on it: fitted
+    from each of the spec's start shapes, the fit of lowest energy kept."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
     if not force and intact_fit(layout.fusion_mesh) is not None:
@@ -282,8 +298,8 @@ def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mod
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(layout.fusion_scan))
-    fu = fit_fusion_mesh(canon, model, fused.labels, stage_weights(spec, all_cloth), spec["solver"],
-                         beta=np.mean(betas, axis=0))
+    fu = fusion_mesh_from(canon, model, fused.labels, stage_weights(spec, all_cloth), spec["solver"],
+                          fusion_start_shapes(spec["fusion"], betas))
     fu.save(layout.fusion_mesh, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
             "fusion_mesh_seconds": time.perf_counter() - t0, "energies": fu.energies}

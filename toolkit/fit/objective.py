@@ -8,7 +8,7 @@
 - E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
-  stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`).
+  stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`).
 - E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I).
 - With given landmarks (init_joints.npz) and weights.joints > 0, the joints term.
 
@@ -149,22 +149,34 @@ def geodesic(model: BodyModel) -> GeodesicField:
 
 def cloth_weights(obj: Objective, skin_full: np.ndarray) -> np.ndarray:
     """(N,) E_fit weights exp(-d_geo / tau) from the body vertices skin_full (N,) bool whose nearest scan point
-    is skin (uniform without skin)."""
+    is skin (uniform without skin), at least the part's solver.fit_weight_floor: there cloth far from any
+    skin holds the body too (the feet in socks), E_fit's robust cost (fit_sigma_m) keeping loose cloth from
+    pulling much."""
     if not obj.any_skin:
         return np.ones(obj.model.n_vertices)
     d_geo = obj.geodesic.distance(skin_full)
-    return np.where(np.isfinite(d_geo), np.exp(-d_geo / obj.s["tau_m"]), 0.0)
+    w = np.where(np.isfinite(d_geo), np.exp(-d_geo / obj.s["tau_m"]), 0.0)
+    return np.maximum(w, fit_weight_floor(obj.model, obj.s))
 
 
-def part_factors(model: BodyModel, factors: dict) -> np.ndarray:
-    """(N,) E_cpl multiplier per vertex: factors[group] on the model's semantic groups (max), else 1."""
+def fit_weight_floor(model: BodyModel, s: dict) -> np.ndarray:
+    """(N,) the smallest E_fit weight per vertex (solver.fit_weight_floor per body part, 0 elsewhere), cached."""
+    key = ("fit_floor", tuple(sorted(s["fit_weight_floor"].items())))
+    if key not in model._cache:
+        model._cache[key] = part_values(model, s["fit_weight_floor"], 0.0, "fit_weight_floor")
+    return model._cache[key]
+
+
+def part_values(model: BodyModel, values: dict, base: float, key: str) -> np.ndarray:
+    """(N,) a per-vertex setting from a per-part mapping of the spec (solver.`key`): values[group] on the
+    model's semantic groups (the larger of it and base), base elsewhere."""
     groups = semantic_groups(model)
-    out = np.ones(model.n_vertices)
-    for name, f in factors.items():
+    out = np.full(model.n_vertices, float(base))
+    for name, v in values.items():
         if name not in groups:
-            raise UnderclothError(f"data spec solver.cpl_part_factor: unknown body part '{name}'; "
+            raise UnderclothError(f"data spec solver.{key}: unknown body part '{name}'; "
                                   f"use one of {sorted(groups)}")
-        out[groups[name]] = np.maximum(out[groups[name]], float(f))
+        out[groups[name]] = np.maximum(out[groups[name]], float(v))
     return out
 
 
@@ -174,7 +186,7 @@ def coupling(model: BodyModel, s: dict, weight: float, unit: float) -> sp.csr_ma
     key = ("fit_cpl", weight, unit, s["cpl_vertex"], tuple(sorted(s["cpl_part_factor"].items())))
     if key not in model._cache:
         edges = mesh_edges(model.f)
-        pf = part_factors(model, s["cpl_part_factor"])
+        pf = part_values(model, s["cpl_part_factor"], 1.0, "cpl_part_factor")
         ew = weight * np.maximum(pf[edges[:, 0]], pf[edges[:, 1]]) / len(edges) / unit**2
         vw = weight * s["cpl_vertex"] * pf / model.n_vertices / unit**2
         model._cache[key] = T.coupling_operator(model.n_vertices, edges, ew, vw)
