@@ -33,6 +33,9 @@ from toolkit.io_atomic import atomic_path, write_json
 TIMINGS_NOTE = ("Each stage's time is from the run that computed it (a stage reused from an earlier run keeps "
                 "that run's time); total is their sum; this_run is the wall time of the last `undercloth fit` on the "
                 "sequence, less than total when it reused stages.")
+SURFACE_HEADING, LANDMARK_HEADING = "## Body surface error (mm)", "## INRIA: landmark error (mm)"
+SUMMARY_TABLES = {SURFACE_HEADING: "body surface error, ground truth to estimate (mm):",
+                  LANDMARK_HEADING: "landmark error (mm):"}  # what `undercloth eval` prints of its report
 VERSIONED = ("undercloth", "numpy", "scipy", "open3d-cpu", "open3d", "matplotlib", "scikit-learn", "potpourri3d")
 
 
@@ -220,7 +223,7 @@ def buff_section(report_dir: Path, ds: Dataset, methods: list[MethodSource], res
             tmp.write_text(md[name])
         with atomic_path(report_dir / f"buff_table_{name}.csv") as tmp:
             tmp.write_text(table_csv(t))
-    lines = ["## Body surface error (mm)", "",
+    lines = [SURFACE_HEADING, "",
              "Mean distance from each ground-truth vertex to the estimated surface in the same pose; "
              "a sequence's number is the mean over its frames (supplementary Table 1 layout).", "",
              md["forward"], ""]
@@ -266,7 +269,7 @@ def inria_section(report_dir: Path, marks: list[LandmarkErrors], proto: Protocol
     pooled = {m: np.concatenate([r.errors.ravel() for r in marks if r.method == m]) for m in methods}
     curves = {m: cumulative_curve(e, proto.curve_max_mm) for m, e in pooled.items()}
     p = plots.plot_landmark_curves(curves, report_dir / "plots" / "landmark_curves.png", "all sequences")
-    lines = ["## INRIA: landmark error (mm)", "",
+    lines = [LANDMARK_HEADING, "",
              f"Marker-to-vertex error with correspondences found automatically in {proto.correspondence_sets} "
              "frames per sequence and averaged over frames and correspondence sets.", "",
              "| method | mean | median | 95th pct | measured |", "|---|---:|---:|---:|---:|"]
@@ -343,3 +346,29 @@ def run_eval(results: list[str], gt_root: str | Path, out: str | Path | None = N
         tmp.write_text("\n".join(lines))
     write_html_report(report_dir, ds, methods, buff.sequences, proto.heatmap_max_mm)
     return report_dir
+
+
+def table_after(markdown: str, heading: str) -> list[str]:
+    """The lines of the first Markdown table after the line `heading` ([] when there is none)."""
+    lines = markdown.splitlines()
+    if heading not in lines:
+        return []
+    rest = lines[lines.index(heading) + 1:]
+    start = next((i for i, line in enumerate(rest) if line.startswith("|")), len(rest))
+    end = next((i for i in range(start, len(rest)) if not rest[i].startswith("|")), len(rest))
+    return rest[start:end]
+
+
+def report_tables(report_dir: Path) -> list[str]:
+    """The error tables (surface, landmarks) of a report folder's report.md, each under a title: what
+    `undercloth eval`, `demo` and `benchmark` print."""
+    text = (report_dir / "report.md").read_text()
+    return [line for heading, title in SUMMARY_TABLES.items() if (table := table_after(text, heading))
+            for line in [title, *table]] or ["nothing was measured: no result sequence has ground truth"]
+
+
+def report_files(report_dir: Path, pictures: tuple[str, ...] = ()) -> list[str]:
+    """Where a report folder's report.md, report.html and pictures are (and the other `pictures` given)."""
+    found = [str(report_dir / d) for d in ("heatmaps", "plots") if (report_dir / d).is_dir()] + list(pictures)
+    lines = [f"report:   {report_dir / 'report.md'}", f"          {report_dir / 'report.html'} (with a 3D viewer)"]
+    return lines + ([f"pictures: {', '.join(found)}"] if found else [])

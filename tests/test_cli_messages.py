@@ -43,3 +43,19 @@ def test_demo_checks_frames_before_generating_data(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo"), "--frames", "0:60:0"]) == 2
     assert "--frames '0:60:0'" in capsys.readouterr().err
     assert not (tmp_path / "demo" / "data").exists()
+
+
+def test_unknown_subject_or_sequence_lists_those_there_are(tmp_path, buff_layout, capsys):
+    root, _ = buff_layout.write(tmp_path)
+    out = tmp_path / "fit"
+    assert main(["fit", str(root), "--out", str(out), "--subject", "0096"]) == 2
+    err = capsys.readouterr().err
+    assert "no subject '0096'; did you mean 00096? subjects: 00005, 00096" in err and "Traceback" not in err
+    assert main(["fit", str(root), "--out", str(out), "--sequence", "shortlong_hip"]) == 2
+    assert ("no sequence 'shortlong_hip'; did you mean shortlong_hips? sequences: shortlong_hips, "
+            "shortlong_tilt_twist_left, shortshort_hips") in capsys.readouterr().err
+    assert main(["fit", str(root), "--out", str(out), "--subject", "00005", "--sequence", "walk"]) == 2
+    err = capsys.readouterr().err
+    assert "no sequence 'walk' of subject 00005; sequences: " in err and "did you mean" not in err
+    assert not list(out.glob("*/*/registration")), "nothing was fitted"
+

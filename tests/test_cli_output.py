@@ -1,7 +1,9 @@
 """What the commands print, run as a user runs them (a subprocess with its own stderr): warnings only by
-default, INFO with -v from this process and its worker processes, log lines never inside a progress bar."""
+default, INFO with -v from this process and its worker processes, log lines never inside a progress bar;
+one summary at the end (each stage's time or that it was reused, the folders, eval's table and reports)."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -54,3 +56,24 @@ def test_verbose_logs_info_of_the_workers_above_the_bars(dataset, tmp_path):
     info = [line for line in proc.stderr.split("\n") if "INFO" in line]
     assert info and all(line.split("\r")[-1].startswith("INFO ") for line in info), "a log line inside a bar"
     assert "DEBUG" not in proc.stderr
+
+
+def test_fit_ends_with_its_stages_and_folder_then_says_what_it_reused(dataset, fit_run):
+    out, proc = fit_run
+    head, folder = proc.stdout.splitlines()[:2]
+    assert re.fullmatch(rf"00001/{SEQ}: 4 frames in [0-9.]+ s: registration [0-9.]+ s, segmentation [0-9.]+ s, "
+                        r"fusion [0-9.]+ s, refinement [0-9.]+ s", head), proc.stdout
+    assert folder == f"  results: {out / '00001' / SEQ}" and proc.stdout.splitlines()[-1] == f"results: {out}"
+    again = undercloth("fit", dataset, "--out", out, "--model", "test", "--workers", 2, "--chunk", 2).stdout
+    assert re.fullmatch(rf"00001/{SEQ}: 4 frames in [0-9.]+ s: registration, segmentation, fusion and refinement "
+                        "reused from an earlier run", again.splitlines()[0]), again
+
+
+def test_eval_prints_its_table_and_reports(dataset, fit_run):
+    out, _ = fit_run
+    lines = undercloth("eval", out, "--gt", dataset, "--out", out / "report", "--no-heatmaps").stdout.splitlines()
+    assert lines[0] == "body surface error, ground truth to estimate (mm):"
+    assert any(re.fullmatch(r"\| detailed \| [0-9.]+ \| [0-9.]+ \|", line) for line in lines), lines
+    assert f"report:   {out / 'report' / 'report.md'}" in lines
+    assert f"          {out / 'report' / 'report.html'} (with a 3D viewer)" in lines
+    assert f"pictures: {out / 'report' / 'plots'}" in lines

@@ -55,10 +55,10 @@ def _add_eval(sub):
 
 
 def _run_eval(args) -> int:
-    from eval.report import run_eval
+    from eval.report import report_files, report_tables, run_eval
 
     report = run_eval(args.results, args.gt, args.out, args.methods, heatmaps=not args.no_heatmaps)
-    print(f"report: {report / 'report.md'}")
+    print("\n".join(report_tables(report) + report_files(report)))
     return 0
 
 
@@ -140,23 +140,18 @@ def _add_fit(sub):
 
 
 def _run_fit(args) -> int:
-    from toolkit.pipeline import FitOptions, fit_path
+    from toolkit.pipeline import BASELINES, FitOptions, fit_path, run_baselines
+    from toolkit.summary import baseline_lines, run_lines
 
     opts = FitOptions(model=args.model, frames=args.frames, all_cloth=args.all_cloth, workers=args.workers,
                       scheduler=args.scheduler, force=args.force, strict=args.strict, chunk=args.chunk,
                       spec=args.spec)
-    for run in fit_path(args.path, args.out, opts, subject=args.subject, sequence=args.sequence):
-        t = run["timings"]
-        print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames in {t['total']:.1f} s "
-              f"(registration {t['registration']:.1f} s, fusion {t['fusion']:.1f} s, "
-              f"refinement {t['refinement']:.1f} s) -> {args.out}/{run['subject']}/{run['sequence']}")
-        for w in run["warnings"]:
-            print(f"  warning: {w}")
-    if args.baselines is not None:
-        from toolkit.pipeline import BASELINES, run_baselines
-
-        run_baselines(args.out, tuple(args.baselines) or BASELINES, workers=args.workers,
-                      scheduler=args.scheduler, force=args.force)
+    runs = fit_path(args.path, args.out, opts, subject=args.subject, sequence=args.sequence)
+    written = {} if args.baselines is None else run_baselines(
+        args.out, tuple(args.baselines) or BASELINES, workers=args.workers, scheduler=args.scheduler, force=args.force)
+    for run in runs:
+        print("\n".join(run_lines(run, args.out)))
+    print("\n".join(baseline_lines(written) + [f"results: {args.out}"]))
     return 0
 
 

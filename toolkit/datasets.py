@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import UnderclothError
+from toolkit.errors import UnderclothError, closest
 from toolkit.fusion import sample_frames
 from toolkit.scan import read_clean_scan, read_mesh, read_scan
 from toolkit.scan.io import UNIT_SCALE, infer_units
@@ -229,19 +229,27 @@ class Dataset:
             return [self.only[1]] if subject == self.only[0] else []
         folder = self.root / "sequences" / subject
         if not folder.is_dir():
-            raise UnderclothError(f"{folder}: no such subject (subjects: {', '.join(self.subjects)})")
+            raise UnderclothError(f"{folder}: no such subject; {_choices(subject, self.subjects, 'subjects')}")
         return sorted(p.name for p in folder.iterdir() if p.is_dir())
 
     def sequence(self, subject: str, name: str) -> "Sequence":
         """One sequence; an error naming the folder when it does not exist or holds no frames."""
         return Sequence(self, subject, name)
 
-    def sequences(self, subject: str | None = None) -> list["Sequence"]:
-        """All sequences (of one subject, or of every subject), sorted by subject then name."""
+    def sequences(self, subject: str | None = None, name: str | None = None) -> list["Sequence"]:
+        """All sequences (of one subject, or of every subject; only those named `name`), sorted by subject then
+        name. An unknown subject or name is an error listing those there are, with the closest."""
+        where = self.root / "sequences" if self.root is not None else self._standalone
+        if subject is not None and subject not in self.subjects:
+            raise UnderclothError(f"{where}: no subject {subject!r}; {_choices(subject, self.subjects, 'subjects')}")
         subjects = self.subjects if subject is None else [subject]
-        seqs = [Sequence(self, s, n) for s in subjects for n in self.sequence_names(s)]
+        names = {s: self.sequence_names(s) for s in subjects}
+        seqs = [Sequence(self, s, n) for s in subjects for n in names[s] if name is None or n == name]
+        if not seqs and name is not None:
+            known = sorted({n for found in names.values() for n in found})
+            of = f" of subject {subject}" if subject is not None else ""
+            raise UnderclothError(f"{where}: no sequence {name!r}{of}; {_choices(name, known, 'sequences')}")
         if not seqs:
-            where = self.root / "sequences" if self.root is not None else self._standalone
             raise UnderclothError(f"{where}: no sequences found")
         return seqs
 
@@ -396,6 +404,13 @@ class Sequence:
         if rows != len(self.frames):
             raise UnderclothError(f"{path}: {rows} rows but the sequence has {len(self.frames)} frames; "
                                   "one row per scan frame, in order")
+
+
+def _choices(word: str, known: list[str], what: str) -> str:
+    """The end of an error for an unknown name: the closest known one and the list ('did you mean b? subjects:
+    a, b')."""
+    close = closest(word, known)
+    return (f"did you mean {close}? " if close else "") + f"{what}: {', '.join(known) or 'none'}"
 
 
 def _mesh_file(folder: Path | None, stem: str) -> Path | None:

@@ -60,8 +60,8 @@ class FitOptions:
 
 @dataclass
 class StageLog:
-    """What a stage did: wall seconds, frames fitted and skipped (already done), warnings, and per frame
-    the points cleaned away and what was done short of the data spec (downgrades)."""
+    """What a stage did: wall seconds, frames (or tasks) fitted by this run and reused from an earlier one,
+    warnings, and per frame the points cleaned away and what was done short of the data spec (downgrades)."""
 
     seconds: float = 0.0
     fitted: int = 0
@@ -200,7 +200,7 @@ def _fusion(job: SequenceJob, seq, fusion_frames: list[int]) -> StageLog:
         info = run_tasks(build_fusion, [(job.ref, fusion_frames, job.layout, job.model_name, o.all_cloth,
                                          o.max_fusion_points, o.force)], desc="fusion", **job.run_kw)[0]
         st.energies = info.get("energies", {})
-        st.fitted = 0 if info.get("reused") else 1
+        st.fitted, st.reused = (0, 1) if info.get("reused") else (1, 0)
     else:
         st.warnings.append("one frame only: no fusion; the detailed body starts from the frame's registration")
         log.warning("%s: one frame only, no fusion; refining from the frame's own registration", seq.path)
@@ -215,6 +215,7 @@ def _refinement(job: SequenceJob) -> StageLog:
                                      o.force) for c in parts], desc="refinement", sizes=[len(c) for c in parts],
                     unit="frame", **job.run_kw)
     _collect(st, [r for chunk in res for r in chunk])
+    st.reused = len(job.done) - st.fitted
     return st
 
 
@@ -264,6 +265,7 @@ def _run_record(job: SequenceJob, seq, stages: dict[str, StageLog], fusion_frame
         "per_frame_seconds": {k: float(np.median(v.fit_seconds)) for k, v in stages.items() if v.fit_seconds},
         "energies": {k: v.energies for k, v in stages.items()},
         "warnings": [w for v in stages.values() for w in v.warnings],
+        "fitted": {k: v.fitted for k, v in stages.items()},
         "reused": {k: v.reused for k, v in stages.items()},
         "cleaning": stages["registration"].cleaning,
         "downgrades": stages["segmentation"].downgrades,
@@ -300,11 +302,7 @@ def fit_path(path: str | Path, out: str | Path, options: FitOptions, subject: st
              sequence: str | None = None) -> list[dict]:
     """`undercloth fit`: every selected sequence of a dataset root, or the one sequence folder given."""
     ds = Dataset(path, kind=options.spec)
-    seqs = ds.sequences(subject)
-    if sequence:
-        seqs = [s for s in seqs if s.name == sequence]
-    if not seqs:
-        raise UnderclothError(f"{path}: no sequence matches --subject {subject} --sequence {sequence}")
+    seqs = ds.sequences(subject, sequence)
     check_cluster(options.scheduler, inputs=[ds.source], outputs=[out])
     return run_concurrently(fit_sequence, [(s, out, options) for s in seqs], options.scheduler,
                             SEQUENCES_AT_ONCE)

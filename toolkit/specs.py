@@ -10,14 +10,13 @@ file. The result is complete: code reads every key it uses with `spec[key]`.
 from __future__ import annotations
 
 import copy
-import difflib
 import math
 from functools import lru_cache
 from pathlib import Path
 
 import yaml
 
-from toolkit.errors import UnderclothError
+from toolkit.errors import UnderclothError, closest
 
 SPEC_DIR = Path(__file__).resolve().parent.parent / "data_specs"
 MAX_EXTENDS = 8
@@ -104,8 +103,8 @@ def _check(value, rule: dict, where: str, path: Path, required: bool) -> None:
         keys = rule.get("keys", {})
         for key, item in value.items():
             if key not in keys:
-                close = difflib.get_close_matches(str(key), list(keys), n=1)
-                hint = f"; did you mean '{close[0]}'?" if close else f"; known keys: {', '.join(keys)}"
+                close = closest(str(key), keys)
+                hint = f"; did you mean '{close}'?" if close else f"; known keys: {', '.join(keys)}"
                 raise UnderclothError(f"{path}: unknown key '{where + '.' if where else ''}{key}'{hint}")
             _check(item, keys[key], f"{where + '.' if where else ''}{key}", path, required)
         if required:

@@ -11,23 +11,14 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from eval.report import run_eval
+from eval.report import report_files, report_tables, run_eval
 from toolkit.io_atomic import output_folder
 from toolkit.pipeline import FitOptions, fit_path, run_baselines, select_frames
 from toolkit.specs import load_spec
+from toolkit.summary import baseline_lines, run_lines
 from toolkit.synth.generate import SynthConfig, frame_count, generate
 
 log = logging.getLogger(__name__)
-
-
-def first_table(markdown: str) -> str:
-    """The first Markdown table of a report (the body surface error table), as text."""
-    lines = markdown.splitlines()
-    start = next((i for i, line in enumerate(lines) if line.startswith("|")), None)
-    if start is None:
-        return markdown
-    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
-    return "\n".join(["body surface error, ground truth to estimate (mm):"] + lines[start:end])
 
 
 def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", resolution: int = 100_000,
@@ -41,16 +32,13 @@ def run_demo(out: str | Path, seconds: float = 1.0, frames: str = "0:60:3", reso
     if not (data / "dataset.json").is_file():
         print(f"generating a synthetic BUFF-like sequence in {data} ...")
         generate(config)
+    else:
+        print(f"using the synthetic sequence an earlier run generated in {data}")
     print(f"fitting frames {frames} into {results} ...")
     runs = fit_path(data, results, FitOptions(frames=frames, workers=workers))
-    run_baselines(results, ("naive",), workers=workers)
+    written = run_baselines(results, ("naive",), workers=workers)
     report_dir = run_eval([str(results)], str(data), str(report), None, heatmaps=True)
-    print(first_table((report_dir / "report.md").read_text()))
-    for run in runs:
-        t = run["timings"]
-        print(f"{run['subject']}/{run['sequence']}: {len(run['registered'])} frames, total {t['total']:.0f} s "
-              f"(registration {t['registration']:.0f} s, segmentation {t['segmentation']:.0f} s, "
-              f"fusion {t['fusion']:.0f} s, refinement {t['refinement']:.0f} s)")
-    print(f"results: {results}\nreport:  {report_dir / 'report.md'}\n"
-          f"pictures: {report_dir / 'heatmaps'}, {report_dir / 'plots'}, {results}/*/*/labels/*.png")
+    lines = report_tables(report_dir) + [line for run in runs for line in run_lines(run, results)]
+    lines += baseline_lines(written) + report_files(report_dir, (f"{results}/*/*/labels/*.png",))
+    print("\n".join(lines))
     return report_dir

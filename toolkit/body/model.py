@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -10,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from toolkit.body.formats import read_model_file
-from toolkit.errors import UnderclothError
+from toolkit.errors import UnderclothError, closest
 from toolkit.io_atomic import atomic_path
 
 SMPL_JOINT_NAMES = (
@@ -152,8 +151,8 @@ def resolve_model_path(name_or_path: str | Path) -> Path:
         return p
     p = Path(s).expanduser()
     if not p.exists():
-        close = difflib.get_close_matches(s.lower(), SHIPPED, n=1, cutoff=0.6)
-        hint = f"did you mean {close[0]}? " if close and "/" not in s else ""
+        close = closest(s.lower(), SHIPPED)
+        hint = f"did you mean {close}? " if close and "/" not in s else ""
         raise UnderclothError(f"{p}: model file not found; {hint}give a path to an SMPL .pkl/.npz or one of "
                               f"{', '.join(SHIPPED)}")
     return p
