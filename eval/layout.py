@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from toolkit.errors import UnderclothError
-from toolkit.results import DETAILED, NOT_BODIES, ResultsLayout, frame_files
+from toolkit.results import ABLATIONS, DETAILED, NOT_BODIES, ResultsLayout, frame_files
 
 METHOD_ORDER = ("naive", "visible_skin", "registration", "fusion")
 
@@ -40,8 +40,9 @@ class MethodSource:
 
 def discover_methods(out: str | Path, label: str | None = None, with_registration: bool = False) -> list[MethodSource]:
     """Every method folder under a results folder that holds per-frame bodies, in the report's row order;
-    with_registration, `registration/` too (untextured scans are registered all cloth, so the registration
-    is a body inside the clothing, not a clothed template)."""
+    an ablation's (`all_cloth/detailed`, `all_cloth/fusion`, toolkit.results.ABLATIONS) too; with_registration,
+    `registration/` too (untextured scans are registered all cloth, so the registration is a body inside the
+    clothing, not a clothed template)."""
     out = Path(out)
     if not out.is_dir():
         raise UnderclothError(f"{out}: results folder not found; pass the --out folder of `undercloth fit`")
@@ -49,22 +50,26 @@ def discover_methods(out: str | Path, label: str | None = None, with_registratio
     for seq_dir in out.glob("*/*"):
         if not seq_dir.is_dir():
             continue
-        for d in seq_dir.iterdir():
+        inside = [d for a in ABLATIONS if (seq_dir / a).is_dir() for d in (seq_dir / a).iterdir()]
+        for d in [*seq_dir.iterdir(), *inside]:
             excluded = d.name in NOT_BODIES and not (with_registration and d.name == "registration")
             if d.is_dir() and not excluded and frame_files(d, seq_dir.name):
-                folders.add(d.name)
+                folders.add(d.relative_to(seq_dir).as_posix())
     return sort_methods([MethodSource(name=f if label is None else f"{label}/{f}", out=out, folder=f, label=label)
                          for f in folders])
 
 
 def _order_key(m: MethodSource):
-    rank = METHOD_ORDER.index(m.folder) if m.folder in METHOD_ORDER else (
-        len(METHOD_ORDER) + 1 if m.folder == DETAILED else len(METHOD_ORDER))
-    return (rank, m.label is None, m.name)
+    ablation, _, stage = m.folder.rpartition("/")
+    rank = METHOD_ORDER.index(stage) if stage in METHOD_ORDER else (
+        len(METHOD_ORDER) + 1 if stage == DETAILED else len(METHOD_ORDER))
+    tier = 0 if rank < METHOD_ORDER.index("fusion") else 1 if ablation else 2  # baselines, ablations, the method
+    return (tier, rank, m.label is None, m.name)
 
 
 def sort_methods(methods: list[MethodSource]) -> list[MethodSource]:
-    """Rows from the simplest baseline to the method: naive, visible_skin, fusion, others, then `detailed` (labelled runs first)."""
+    """Rows from the simplest baseline to the method: naive, visible_skin, registration, an ablation's
+    fusion and detailed (all_cloth/...), then fusion, others, `detailed` (labelled runs first)."""
     return sorted(methods, key=_order_key)
 
 

@@ -59,3 +59,8 @@ def test_unknown_subject_or_sequence_lists_those_there_are(tmp_path, buff_layout
     assert "no sequence 'walk' of subject 00005; sequences: " in err and "did you mean" not in err
     assert not list(out.glob("*/*/registration")), "nothing was fitted"
 
+
+def test_ablation_of_a_run_that_is_all_cloth_already_is_refused(tmp_path, buff_layout, capsys):
+    root, _ = buff_layout.write(tmp_path)
+    assert main(["fit", str(root), "--out", str(tmp_path / "fit"), "--all-cloth", "--ablations", "all_cloth"]) == 2
+    assert "--ablations all_cloth with --all-cloth: the run is all cloth already" in capsys.readouterr().err

@@ -10,52 +10,65 @@ import time
 import pytest
 
 from toolkit.errors import UnderclothError
-from toolkit.provenance import LOCK, prepare_stage, run_lock, stage_keys
+from toolkit.provenance import LOCK, STAGES, made_from, prepare_stage, run_lock, stage_keys
 
 BASE = dict(spec={"weights": {"fit": 1.0}, "path": "/a/buff.yaml"}, model=["test.npz", 10, 1], frames=[1, 2],
             chunk=10, inputs=[["s.000001.ply", 5, 7]], all_cloth=False, fusion_points=1000)
 
 
-@pytest.mark.parametrize("change, first_changed", [
-    (dict(spec={"weights": {"fit": 2.0}, "path": "/a/buff.yaml"}), "registration"),
-    (dict(model=["female.npz", 10, 1]), "registration"),
-    (dict(frames=[1, 3]), "registration"),
-    (dict(chunk=5), "registration"),
-    (dict(inputs=[["s.000001.ply", 5, 8]]), "registration"),
-    (dict(all_cloth=True), "segmentation"),
-    (dict(fusion_points=2000), "fusion"),
-    (dict(spec={"weights": {"fit": 1.0}, "path": "/elsewhere/buff.yaml"}), None),
+MAIN = ["segmentation", "fusion", "refinement"]
+ABLATION = ["all_cloth/fusion", "all_cloth/refinement"]
+
+
+@pytest.mark.parametrize("change, changed", [
+    (dict(spec={"weights": {"fit": 2.0}, "path": "/a/buff.yaml"}), ["registration", *MAIN, *ABLATION]),
+    (dict(model=["female.npz", 10, 1]), ["registration", *MAIN, *ABLATION]),
+    (dict(frames=[1, 3]), ["registration", *MAIN, *ABLATION]),
+    (dict(chunk=5), ["registration", *MAIN, *ABLATION]),
+    (dict(inputs=[["s.000001.ply", 5, 8]]), ["registration", *MAIN, *ABLATION]),
+    (dict(all_cloth=True), MAIN),  # the ablation is all cloth whatever the main run's labels
+    (dict(fusion_points=2000), ["fusion", "refinement", *ABLATION]),
+    (dict(spec={"weights": {"fit": 1.0}, "path": "/elsewhere/buff.yaml"}), []),
 ])
-def test_each_setting_changes_its_stage_and_the_later_ones(change, first_changed):
+def test_each_setting_changes_the_stages_it_decides(change, changed):
     before, after = stage_keys(**BASE), stage_keys(**{**BASE, **change})
-    changed = [s for s in before if before[s] != after[s]]
-    stages = list(before)
-    assert changed == ([] if first_changed is None else stages[stages.index(first_changed):])
+    assert list(before) == list(STAGES)
+    assert [s for s in before if before[s] != after[s]] == changed
+
+
+def test_what_each_stage_is_made_from():
+    assert made_from("registration") == list(STAGES)
+    assert made_from("segmentation") == MAIN and made_from("fusion") == ["fusion", "refinement"]
+    assert made_from("all_cloth/fusion") == ABLATION and made_from("all_cloth/refinement") == ABLATION[1:]
 
 
 def _outputs(folder):
     names = {"registration": ["registration"], "segmentation": ["labels"], "fusion": ["fusion"],
-             "refinement": ["detailed"]}
+             "refinement": ["detailed"], "all_cloth/fusion": ["all_cloth/fusion"],
+             "all_cloth/refinement": ["all_cloth/detailed"]}
     return {stage: [folder / n for n in folders] for stage, folders in names.items()}
 
 
 def test_stale_stage_removes_its_outputs_and_later_ones(tmp_path):
     outputs = _outputs(tmp_path)
     for paths in outputs.values():
-        paths[0].mkdir()
+        paths[0].mkdir(parents=True)
         (paths[0] / "x.npz").write_bytes(b"old")
     keys = stage_keys(**BASE)
     assert prepare_stage(tmp_path, "registration", keys, outputs)  # no record: outputs of unknown settings
     assert not any(p.exists() for paths in outputs.values() for p in paths)
     for stage in keys:  # a run: each stage is prepared, then writes its outputs
         assert not prepare_stage(tmp_path, stage, keys, outputs)
-        outputs[stage][0].mkdir()
+        outputs[stage][0].mkdir(parents=True)
     for stage in keys:  # the same settings again: every output is kept
         assert not prepare_stage(tmp_path, stage, keys, outputs)
     other = stage_keys(**{**BASE, "all_cloth": True})
     assert not prepare_stage(tmp_path, "registration", other, outputs)
     assert prepare_stage(tmp_path, "segmentation", other, outputs)
     assert outputs["registration"][0].exists() and not outputs["refinement"][0].exists()
+    assert outputs["all_cloth/refinement"][0].exists(), "the ablation is not made from the segmentation"
+    assert prepare_stage(tmp_path, "registration", stage_keys(**{**BASE, "frames": [1]}), outputs)
+    assert not outputs["all_cloth/refinement"][0].exists(), "but from the registrations"
 
 
 def test_second_run_is_refused_and_an_ended_ones_lock_taken_over(tmp_path):

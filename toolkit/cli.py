@@ -16,6 +16,7 @@ from tqdm.contrib.logging import logging_redirect_tqdm
 
 from toolkit.errors import UnderclothError
 from toolkit.io_atomic import output_folder
+from toolkit.results import ABLATIONS
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -136,6 +137,9 @@ def _add_fit(sub):
                         "(e.g. one with 'extends: buff' that changes weights or solver settings; see README)")
     p.add_argument("--baselines", nargs="*", choices=("naive", "visible_skin"), metavar="NAME",
                    help="also write baseline bodies (naive, visible_skin; no name = both) beside detailed/")
+    p.add_argument("--ablations", nargs="+", choices=ABLATIONS, default=(), metavar="NAME",
+                   help="after the main run, fusion and refinement again on the same registrations: all_cloth "
+                        "(every point cloth) writes all_cloth/fusion/ and all_cloth/detailed/ beside detailed/")
     p.set_defaults(func=_run_fit)
 
 
@@ -145,7 +149,7 @@ def _run_fit(args) -> int:
 
     opts = FitOptions(model=args.model, frames=args.frames, all_cloth=args.all_cloth, workers=args.workers,
                       scheduler=args.scheduler, force=args.force, strict=args.strict, chunk=args.chunk,
-                      spec=args.spec)
+                      spec=args.spec, ablations=tuple(args.ablations))
     runs = fit_path(args.path, args.out, opts, subject=args.subject, sequence=args.sequence)
     written = {} if args.baselines is None else run_baselines(
         args.out, tuple(args.baselines) or BASELINES, workers=args.workers, scheduler=args.scheduler, force=args.force)

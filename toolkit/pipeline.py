@@ -27,7 +27,7 @@ from toolkit.errors import UnderclothError
 from toolkit.executor import check_cluster, chunks, run_concurrently, run_tasks, slots
 from toolkit.fusion import sample_frames
 from toolkit.provenance import baseline_keys, file_stamp, prepare_stage, run_lock, stage_keys
-from toolkit.results import DETAILED, FUSION, REGISTRATION, ResultsLayout
+from toolkit.results import ABLATIONS, DETAILED, FUSION, REGISTRATION, ResultsLayout
 from toolkit.segment.sequence import sequence_appearance, sequence_geometry
 from toolkit.tasks import (appearance_frame, build_fusion, cached_model, refine_frames, segment_frames,
                            stage_weights)
@@ -44,7 +44,9 @@ class FitOptions:
     """Settings of `undercloth fit`: model name or path (None = the subject's gender), frame
     selection "a:b:step" over the sequence's frame list, the all-cloth ablation, workers,
     Dask scheduler address, force re-running, strict (stop on an unreadable frame), spec (a data spec
-    kind or YAML file used instead of the dataset's own, for ablations of weights and solver settings)."""
+    kind or YAML file used instead of the dataset's own, for ablations of weights and solver settings),
+    ablations (toolkit.results.ABLATIONS: the later stages again on the same registrations, after the
+    main run, each into its own folder)."""
 
     model: str | None = None
     frames: str | None = None
@@ -56,6 +58,15 @@ class FitOptions:
     chunk: int | None = None
     max_fusion_points: int = 200_000
     spec: str | None = None
+    ablations: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        unknown = [a for a in self.ablations if a not in ABLATIONS]
+        if unknown:
+            raise UnderclothError(f"--ablations {' '.join(unknown)}: unknown; known: {', '.join(ABLATIONS)}")
+        if self.all_cloth and "all_cloth" in self.ablations:
+            raise UnderclothError("--ablations all_cloth with --all-cloth: the run is all cloth already; "
+                                  "drop one of them")
 
 
 @dataclass
@@ -193,30 +204,38 @@ def _segmentation(job: SequenceJob, seq) -> StageLog:
     return st
 
 
-def _fusion(job: SequenceJob, seq, fusion_frames: list[int]) -> StageLog:
-    """Stages 3-4 as one task (none for a single frame: the refinement then starts from the registration)."""
+def _fusion(job: SequenceJob, seq, fusion_frames: list[int], layout: ResultsLayout, all_cloth: bool) -> StageLog:
+    """Stages 3-4 as one task, into layout (the main run's or an ablation's); none for a single frame: the
+    refinement then starts from the registration (said once, by the main run)."""
     st, o = StageLog(), job.options
     if len(job.done) > 1:
-        info = run_tasks(build_fusion, [(job.ref, fusion_frames, job.layout, job.model_name, o.all_cloth,
-                                         o.max_fusion_points, o.force)], desc="fusion", **job.run_kw)[0]
+        info = run_tasks(build_fusion, [(job.ref, fusion_frames, layout, job.model_name, all_cloth,
+                                         o.max_fusion_points, o.force)], desc=_desc(layout, "fusion"),
+                         **job.run_kw)[0]
         st.energies = info.get("energies", {})
         st.fitted, st.reused = (0, 1) if info.get("reused") else (1, 0)
-    else:
+    elif layout.ablation is None:
         st.warnings.append("one frame only: no fusion; the detailed body starts from the frame's registration")
         log.warning("%s: one frame only, no fusion; refining from the frame's own registration", seq.path)
     return st
 
 
-def _refinement(job: SequenceJob) -> StageLog:
-    """Stage 5 over the registered frames."""
+def _refinement(job: SequenceJob, layout: ResultsLayout, all_cloth: bool) -> StageLog:
+    """Stage 5 over the registered frames, into layout (the main run's or an ablation's)."""
     st, o = StageLog(), job.options
     parts = chunks(job.done, math.ceil(len(job.done) / (job.run_kw["workers"] * 2)))
-    res = run_tasks(refine_frames, [(job.ref, c, job.layout, job.model_name, o.all_cloth, len(job.done) > 1,
-                                     o.force) for c in parts], desc="refinement", sizes=[len(c) for c in parts],
-                    unit="frame", **job.run_kw)
+    res = run_tasks(refine_frames, [(job.ref, c, layout, job.model_name, all_cloth, len(job.done) > 1,
+                                     o.force) for c in parts], desc=_desc(layout, "refinement"),
+                    sizes=[len(c) for c in parts], unit="frame", **job.run_kw)
     _collect(st, [r for chunk in res for r in chunk])
     st.reused = len(job.done) - st.fitted
     return st
+
+
+def _desc(layout: ResultsLayout, stage: str) -> str:
+    """A stage's name in the results: 'fusion', or 'all_cloth/fusion' in an ablation's layout (its progress bar,
+    its key in provenance.json and run.json)."""
+    return stage if layout.ablation is None else f"{layout.ablation}/{stage}"
 
 
 def _stage_keys(job: SequenceJob, seq) -> dict[str, str]:
@@ -229,9 +248,12 @@ def _stage_keys(job: SequenceJob, seq) -> dict[str, str]:
 
 
 def _stage_outputs(layout: ResultsLayout) -> dict[str, list[Path]]:
-    """What each stage and baseline writes; a stage's outputs include the baselines made from them."""
-    outputs = {"registration": [layout.method_dir(REGISTRATION)], "segmentation": [layout.labels_dir],
-               "fusion": [layout.method_dir(FUSION)], "refinement": [layout.method_dir(DETAILED)]}
+    """What each stage and baseline writes, the ablations' stages too; a stage's outputs include the
+    baselines made from them."""
+    outputs = {"registration": [layout.method_dir(REGISTRATION)], "segmentation": [layout.labels_dir]}
+    for lay in (layout, *map(layout.ablated, ABLATIONS)):
+        outputs[_desc(lay, "fusion")] = [lay.method_dir(FUSION)]
+        outputs[_desc(lay, "refinement")] = [lay.method_dir(DETAILED)]
     for name, stage in BUILT_ON.items():
         outputs[stage].append(layout.method_dir(name))
         outputs[name] = [layout.method_dir(name)]
@@ -291,8 +313,12 @@ def fit_sequence(seq, out_root: str | Path, options: FitOptions) -> dict:
         stages = {"registration": _timed(job, "registration", _registration, job, seq),
                   "segmentation": _timed(job, "segmentation", _segmentation, job, seq)}
         fusion_frames = sample_frames(job.done, seq.fps, job.ref.spec["fusion"]["sample_period_s"])
-        stages["fusion"] = _timed(job, "fusion", _fusion, job, seq, fusion_frames)
-        stages["refinement"] = _timed(job, "refinement", _refinement, job)
+        for layout, all_cloth in [(job.layout, options.all_cloth), *((job.layout.ablated(a), True)
+                                                                     for a in options.ablations)]:
+            stages[_desc(layout, "fusion")] = _timed(job, _desc(layout, "fusion"), _fusion, job, seq, fusion_frames,
+                                                     layout, all_cloth)
+            stages[_desc(layout, "refinement")] = _timed(job, _desc(layout, "refinement"), _refinement, job, layout,
+                                                         all_cloth)
         run = _run_record(job, seq, stages, fusion_frames, t_all)
         job.layout.write_run(run)
     return run

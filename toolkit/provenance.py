@@ -9,6 +9,9 @@ Each stage of `undercloth fit` has a key: a hash of everything that decides its 
     fusion        the segmentation key and the fusion point budget
     refinement    the fusion key
     a baseline    the recorded key of the stage whose outputs it is made from (toolkit.baselines.BUILT_ON)
+    all_cloth/fusion, all_cloth/refinement   the all-cloth ablation (`--ablations all_cloth`): fusion and
+                  refinement again on the same registrations, every point cloth: the registration key
+                  and the fusion point budget, then the ablation's fusion key
 
 The registration key covers all selected frames, not each frame: a frame's registration depends on its
 warm-start chain (the key frames before it, the bridge frames between them, its chunk), but also on the
@@ -20,9 +23,9 @@ selection. So another frame selection redoes every registration.
 
 The keys are recorded in `<sequence results>/provenance.json` when a stage starts. Finished outputs
 are reused only under the key that made them: a stage whose recorded key differs from this run's (or
-whose outputs carry no record) is stale, and its outputs and those of every later stage are removed
-and redone (a baseline has no later stage). `run_lock` keeps a second run out of a results folder
-while one writes there.
+whose outputs carry no record) is stale, and its outputs and those of every stage made from them
+(`AFTER`) are removed and redone (a baseline: its own outputs, which are also among those of the stage
+it is made from). `run_lock` keeps a second run out of a results folder while one writes there.
 """
 
 from __future__ import annotations
@@ -43,7 +46,9 @@ from toolkit.io_atomic import write_json
 
 log = logging.getLogger(__name__)
 
-STAGES = ("registration", "segmentation", "fusion", "refinement")
+STAGES = ("registration", "segmentation", "fusion", "refinement", "all_cloth/fusion", "all_cloth/refinement")
+AFTER = {"segmentation": "registration", "fusion": "segmentation", "refinement": "fusion",
+         "all_cloth/fusion": "registration", "all_cloth/refinement": "all_cloth/fusion"}  # what each is made from
 RECORD = "provenance.json"
 LOCK = ".lock"
 TAKEOVER_TRIES, TAKEOVER_WAIT_S = 40, 0.05  # how long a run waits for a lock being taken over
@@ -73,6 +78,9 @@ def stage_keys(spec: dict, model: list, frames: list[int], chunk: int, inputs: l
     keys["segmentation"] = digest({"after": keys["registration"], "all_cloth": all_cloth})
     keys["fusion"] = digest({"after": keys["segmentation"], "fusion_points": fusion_points})
     keys["refinement"] = digest({"after": keys["fusion"]})
+    keys["all_cloth/fusion"] = digest({"after": keys["registration"], "all_cloth": True,
+                                       "fusion_points": fusion_points})
+    keys["all_cloth/refinement"] = digest({"after": keys["all_cloth/fusion"]})
     return keys
 
 
@@ -87,16 +95,23 @@ def baseline_keys(folder: Path, built_on: dict[str, str]) -> dict[str, str]:
     return {name: digest({"after": record[stage], "baseline": name}) for name, stage in built_on.items()}
 
 
+def made_from(stage: str) -> list[str]:
+    """The stage and every stage made from its outputs, directly or not, in STAGES order (a baseline: itself)."""
+    def below(s: str) -> bool:
+        return s == stage or (s in AFTER and below(AFTER[s]))
+    return [s for s in STAGES if below(s)] if stage in STAGES else [stage]
+
+
 def prepare_stage(folder: Path, stage: str, keys: dict[str, str], outputs: dict[str, list[Path]]) -> bool:
     """Before `stage` (a stage or a baseline) runs in a sequence's results `folder`: if its recorded key is
-    not this run's, remove the outputs (`outputs[stage]`: folders and files) of it and of every later
-    stage; then record this run's key. Returns whether anything was removed."""
+    not this run's, remove the outputs (`outputs[stage]`: folders and files) of it and of every stage made
+    from it; then record this run's key. Returns whether anything was removed."""
     record = _read_record(folder)
     stale = record.get(stage) != keys[stage] and any(p.exists() for p in outputs[stage])
     if stale:
-        later = STAGES[STAGES.index(stage):] if stage in STAGES else (stage,)
-        log.warning("%s: results of the %s stage were made with other settings; redoing %s", folder, stage,
-                    ", ".join(later))
+        later = made_from(stage)
+        log.warning("%s: results of the %s stage were made with other settings; removing those of %s", folder,
+                    stage, ", ".join(n for n in later if any(p.exists() for p in outputs[n])))
         for name in later:
             for path in outputs[name]:
                 shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)

@@ -6,6 +6,7 @@
       fusion/fusion_scan.ply, fusion_mesh.npz  fusion/<seq>.<NNNNNN>.ply
       detailed/<seq>.<NNNNNN>.npz/.ply         naive/, visible_skin/, any other method folder
       scans/<seq>.<NNNNNN>.npz                 each scan cleaned once for all stages
+      all_cloth/fusion/, all_cloth/detailed/   the all-cloth ablation's fusion and detailed bodies (`--ablations`)
 
 `ResultsLayout` names each of these paths; nothing else builds them.
 """
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from toolkit.errors import UnderclothError
@@ -23,6 +24,8 @@ from toolkit.io_atomic import write_json
 FRAME_DIGITS = 6
 REGISTRATION, LABELS, FUSION, DETAILED, SCANS = "registration", "labels", "fusion", "detailed", "scans"
 NOT_BODIES = (REGISTRATION, LABELS, SCANS)  # folders of a sequence that hold no per-frame bodies of a method
+ABLATIONS = ("all_cloth",)  # ablations of the later stages on the same registrations, each in its own folder
+ABLATED = (FUSION, DETAILED)  # the stages' folders an ablation has of its own
 
 
 def frame_name(seq: str, frame: int, ext: str = "ply") -> str:
@@ -46,10 +49,13 @@ def frame_files(folder: Path, seq: str) -> dict[int, Path]:
 @dataclass(frozen=True)
 class ResultsLayout:
     """The results of one sequence: `folder` (usually `<out>/<subject>/<sequence>`) and the sequence's
-    name `sequence` (the stem of every per-frame file)."""
+    name `sequence` (the stem of every per-frame file). An ablation's layout (`ablated`) has its own
+    fusion and detailed folders, `<folder>/<ablation>/fusion/` and `<folder>/<ablation>/detailed/`, and
+    shares the rest (registrations, labels, cleaned scans, run.json) with the main run."""
 
     folder: Path
     sequence: str
+    ablation: str | None = None
 
     @classmethod
     def of(cls, out: str | Path, subject: str, sequence: str) -> "ResultsLayout":
@@ -61,8 +67,14 @@ class ResultsLayout:
         """Every fitted sequence under a results folder (those with a run.json), sorted."""
         return [cls(p.parent, p.parent.name) for p in sorted(Path(out).glob("*/*/run.json"))]
 
+    def ablated(self, ablation: str) -> "ResultsLayout":
+        """The layout of one of the ABLATIONS of this sequence's fit."""
+        return replace(self, ablation=ablation)
+
     def method_dir(self, method: str) -> Path:
         """The folder of a stage or method's per-frame files (registration, fusion, detailed, naive, ...)."""
+        if self.ablation is not None and method in ABLATED:
+            return self.folder / self.ablation / method
         return self.folder / method
 
     def frame_file(self, method: str, frame: int, ext: str = "npz") -> Path:
@@ -127,17 +139,17 @@ class ResultsLayout:
     @property
     def fusion_scan(self) -> Path:
         """Stage 3: the sampled frames unposed into the zero pose (.ply)."""
-        return self.folder / FUSION / "fusion_scan.ply"
+        return self.method_dir(FUSION) / "fusion_scan.ply"
 
     @property
     def fusion_scan_labels(self) -> Path:
         """Stage 3: the fusion scan's labels (.npy)."""
-        return self.folder / FUSION / "fusion_scan_labels.npy"
+        return self.method_dir(FUSION) / "fusion_scan_labels.npy"
 
     @property
     def fusion_mesh(self) -> Path:
         """Stage 4: T_Fu and beta in the zero pose (.npz, with its .ply beside it)."""
-        return self.folder / FUSION / "fusion_mesh.npz"
+        return self.method_dir(FUSION) / "fusion_mesh.npz"
 
     @property
     def run_json(self) -> Path:

@@ -29,7 +29,7 @@ from toolkit.executor import chunks, run_tasks, tick, ticking
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.landmarks import sequence_landmarks
 from toolkit.fit.quality import outliers
-from toolkit.results import DETAILED, REGISTRATION
+from toolkit.results import ABLATIONS, REGISTRATION
 from toolkit.tasks import (Registered, cached_model, cleaned_scan, frame_quality_of, intact_fit, register_and_save,
                            register_chunk, register_scan)
 
@@ -234,11 +234,12 @@ def _per_frame(ref, frames: list[int], layout, results: list[dict], previous: di
 
 def invalidate(layout, frames: list[int]) -> None:
     """Remove what the later stages made from the old registrations of frames (re-fitted now): their
-    labels, posed fusion meshes, detailed and baseline bodies, and the fusion mesh, so the next stages
-    redo them."""
-    paths = [layout.fusion_mesh] if frames else []
-    for f in frames:
-        paths += [layout.labels(f), layout.posed_fusion(f)]
-        paths += [layout.frame_file(m, f, ext) for m in (DETAILED, *BASELINES) for ext in ("npz", "ply")]
+    labels, posed fusion meshes, detailed and baseline bodies, and the fusion mesh, the ablations' too
+    (toolkit.results.ABLATIONS), so the next stages redo them."""
+    paths = [layout.labels(f) for f in frames]
+    paths += [layout.frame_file(m, f, ext) for m in BASELINES for f in frames for ext in ("npz", "ply")]
+    for lay in (layout, *map(layout.ablated, ABLATIONS)) if frames else ():
+        paths += [lay.fusion_mesh] + [p for f in frames for p in (lay.posed_fusion(f), lay.detailed(f),
+                                                                   lay.detailed(f, "ply"))]
     for path in paths:
         path.unlink(missing_ok=True)

@@ -4,26 +4,26 @@ the all-cloth ablation and both baselines, and write one report folder.
 Layout under `--out`: `data/buff`, `data/inria`, `data/buff_out_of_model` (generated datasets; the
 last one's subjects have personal shapes outside the models' shape space and are posed by another
 rig, see `toolkit.synth.subject`, and include a naked sequence), `results/buff` (detailed, fusion,
-naive, visible_skin), `results/buff_all_cloth`, `results/inria`, `results/buff_out_of_model` (+
-`_all_cloth`), and `report/` (report.md with the BUFF tables, per-part errors, landmark curves, plots,
-heat maps, timings per stage and machine info).
+naive, visible_skin, and the all-cloth ablation on the same registrations in all_cloth/),
+`results/inria`, `results/buff_out_of_model` (naive, all_cloth/), and `report/` (report.md with the
+BUFF tables, per-part errors, landmark curves, plots, heat maps, timings per stage and machine info;
+report.html in each dataset's folder).
 """
 
 from __future__ import annotations
 
 import json
 import re
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from eval.report import run_eval
+from eval.report import report_tables, run_eval
 from toolkit.io_atomic import atomic_path
 from toolkit.pipeline import FitOptions, fit_path, run_baselines
-from toolkit.results import REGISTRATION, ResultsLayout
+from toolkit.summary import baseline_lines, run_lines, seconds
 from toolkit.synth.generate import SynthConfig, generate
 
 METHOD_ROWS = ["naive", "visible_skin", "all_cloth/detailed", "fusion", "detailed"]
@@ -66,15 +66,6 @@ def _generate(root: Path, kind: str, plan: Plan, garments, actions, seed: int,
     generate(SynthConfig(out=root, kind=kind, subjects=plan.subjects, garments=list(garments),
                          actions=list(actions), seconds=plan.seconds, resolution=plan.resolution, seed=seed,
                          subject_model=subject_model))
-
-
-def _share_registration(src: Path, dst: Path) -> None:
-    """The all-cloth ablation registers exactly like the method (every point skin): reuse those files."""
-    for layout in ResultsLayout.runs(src):
-        reg = layout.method_dir(REGISTRATION)
-        target = dst / reg.relative_to(src)
-        if not target.is_dir():
-            shutil.copytree(reg, target)
 
 
 def _merge_reports(parts: dict[str, Path], out: Path, header: list[str]) -> Path:
@@ -125,26 +116,20 @@ def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, schedu
               "out_of_model")
     t_data = time.perf_counter() - t0
     opts = dict(frames=plan.frames, workers=workers, scheduler=scheduler)
+    fits = {"buff": (("all_cloth",), ("naive", "visible_skin")), "inria": ((), ("naive",)),
+            "buff_out_of_model": (("all_cloth",), ("naive",))}  # dataset: ablations, baselines
 
-    t0 = time.perf_counter()
-    fit_path(data / "buff", results / "buff", FitOptions(**opts))
-    run_baselines(results / "buff", workers=workers, scheduler=scheduler)
-    _share_registration(results / "buff", results / "buff_all_cloth")
-    fit_path(data / "buff", results / "buff_all_cloth", FitOptions(all_cloth=True, **opts))
-    fit_path(data / "inria", results / "inria", FitOptions(**opts))
-    run_baselines(results / "inria", ("naive",), workers=workers, scheduler=scheduler)
-    oom, oom_all_cloth = results / "buff_out_of_model", results / "buff_out_of_model_all_cloth"
-    fit_path(data / "buff_out_of_model", oom, FitOptions(**opts))
-    run_baselines(oom, ("naive",), workers=workers, scheduler=scheduler)
-    _share_registration(oom, oom_all_cloth)
-    fit_path(data / "buff_out_of_model", oom_all_cloth, FitOptions(all_cloth=True, **opts))
+    t0, lines = time.perf_counter(), []
+    for name, (ablations, baselines) in fits.items():
+        runs = fit_path(data / name, results / name, FitOptions(ablations=ablations, **opts))
+        written = run_baselines(results / name, baselines, workers=workers, scheduler=scheduler)
+        lines += [line for run in runs for line in run_lines(run, results / name)] + baseline_lines(written)
     t_fit = time.perf_counter() - t0
 
-    buff_report = run_eval([str(results / "buff"), f"all_cloth={results / 'buff_all_cloth'}"], data / "buff",
-                           report / "buff", METHOD_ROWS)
+    buff_report = run_eval([str(results / "buff")], data / "buff", report / "buff", METHOD_ROWS)
     inria_report = run_eval([str(results / "inria")], data / "inria", report / "inria",
                             ["naive", "registration", "fusion", "detailed"])
-    oom_report = run_eval([str(oom), f"all_cloth={oom_all_cloth}"], data / "buff_out_of_model",
+    oom_report = run_eval([str(results / "buff_out_of_model")], data / "buff_out_of_model",
                           report / "buff_out_of_model", OUT_OF_MODEL_ROWS)
     header = [f"# undercloth benchmark ({'quick' if quick else 'full'})", "",
               f"Synthetic data: {plan.subjects} subject(s); BUFF-like {', '.join(plan.buff_garments)} x "
@@ -154,9 +139,14 @@ def run_benchmark(out: str | Path, quick: bool = False, workers: int = 2, schedu
               f"scan); {plan.seconds:g} s at 60 fps, ~{plan.resolution} scan vertices, "
               f"frames {plan.frames} fitted. Wall time: data {t_data:.0f} s, fitting {t_fit:.0f} s "
               f"({workers} workers).", ""]
-    header += ordering_check(buff_report / "results.json")
-    header += ["Out of model: " + line for line in ordering_check(oom_report / "results.json")[:1]] + [""]
-    path = _merge_reports({"buff": buff_report, "inria": inria_report, "buff_out_of_model": oom_report}, report,
-                          header)
-    print(f"report: {path}")
+    order = ordering_check(buff_report / "results.json")
+    order += ["Out of model: " + line for line in ordering_check(oom_report / "results.json")[:1]] + [""]
+    parts = {"buff": buff_report, "inria": inria_report, "buff_out_of_model": oom_report}
+    path = _merge_reports(parts, report, header + order)
+    for name, folder in parts.items():
+        lines += [f"{name}:", *report_tables(folder)]
+    lines += [line for line in order if line] + [f"wall time: data {seconds(t_data)}, fitting {seconds(t_fit)} "
+                                                 f"({workers} workers); report: {path}"]
+    lines += [f"  {folder / 'report.html'} (with a 3D viewer)" for folder in parts.values()]
+    print("\n".join(lines))
     return path

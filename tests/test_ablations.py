@@ -1,0 +1,79 @@
+"""`fit --ablations all_cloth`: fusion and refinement again on the main run's registrations with every point
+cloth, into all_cloth/; the same bodies as a separate --all-cloth run, seen by eval, kept while its settings
+hold and redone (or removed) when they change."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from eval.layout import discover_methods
+from toolkit.pipeline import FitOptions, fit_path
+from toolkit.results import ResultsLayout
+from toolkit.scan import read_mesh
+from toolkit.tracking import invalidate
+
+pytestmark = pytest.mark.slow
+
+SEQ = "shortlong_hips"
+BASE = dict(model="test", frames="0:3")
+
+
+@pytest.fixture(scope="module")
+def dataset(small_buff):
+    return small_buff(3)
+
+
+@pytest.fixture(scope="module")
+def ablated(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ablated")
+    return out, fit_path(dataset, out, FitOptions(ablations=("all_cloth",), **BASE))[0]
+
+
+def _mtimes(folder):
+    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in folder.rglob("*.np[zy]")}
+
+
+def test_bodies_equal_a_separate_all_cloth_run(dataset, ablated, tmp_path):
+    out, run = ablated
+    fit_path(dataset, tmp_path, FitOptions(all_cloth=True, **BASE))
+    mine, theirs = ResultsLayout.of(out, "00001", SEQ).ablated("all_cloth"), ResultsLayout.of(tmp_path, "00001", SEQ)
+    assert mine.method_dir("detailed") == out / "00001" / SEQ / "all_cloth" / "detailed"
+    for frame in run["registered"]:
+        for path in (mine.detailed(frame, "ply"), mine.posed_fusion(frame)):
+            V, F = read_mesh(path)
+            W, G = read_mesh(theirs.folder / path.relative_to(mine.folder / "all_cloth"))
+            assert np.array_equal(F, G) and np.abs(V - W).max() < 1e-3  # mm
+    main = ResultsLayout.of(out, "00001", SEQ)
+    assert not np.allclose(read_mesh(main.detailed(run["registered"][0], "ply"))[0],
+                           read_mesh(mine.detailed(run["registered"][0], "ply"))[0], atol=1e-3), \
+        "the main run's bodies are the segmented ones"
+    assert run["fitted"]["all_cloth/fusion"] == 1 and run["fitted"]["all_cloth/refinement"] == 3
+    assert {"all_cloth/fusion", "all_cloth/refinement"} <= set(run["timings"])
+
+
+def test_eval_sees_the_ablation_as_methods(ablated):
+    out, _ = ablated
+    names = [m.name for m in discover_methods(out)]
+    assert names == ["all_cloth/fusion", "all_cloth/detailed", "fusion", "detailed"]
+
+
+def test_ablation_is_kept_while_its_settings_hold_and_redone_when_they_change(dataset, ablated, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(ablated[0], out)
+    seq_dir, before = out / "00001" / SEQ, _mtimes(out / "00001" / SEQ)
+    again = fit_path(dataset, out, FitOptions(ablations=("all_cloth",), **BASE))[0]
+    assert again["fitted"]["all_cloth/fusion"] == 0 and again["reused"]["all_cloth/refinement"] == 3
+    fit_path(dataset, out, FitOptions(**BASE))  # without the ablation: its outputs stay
+    assert _mtimes(seq_dir) == before
+    fit_path(dataset, out, FitOptions(ablations=("all_cloth",), max_fusion_points=5000, **BASE))
+    after = _mtimes(seq_dir)
+    for name, mtime in before.items():
+        redone = name.startswith(("all_cloth/", "fusion/", "detailed/"))
+        assert (after[name] != mtime) == redone, name
+    frame = again["registered"][1]
+    layout = ResultsLayout.of(out, "00001", SEQ)
+    invalidate(layout, [frame])  # a re-fitted registration: what was made from the old one goes
+    ablation = layout.ablated("all_cloth")
+    assert not ablation.detailed(frame).exists() and not ablation.fusion_mesh.exists()
+    assert ablation.detailed(again["registered"][0]).exists()
