@@ -49,6 +49,9 @@ solver:
   # (feet 3.2-3.4 -> 2.9-3.1); 1.0 gave 2.38 / 1.24 but in-model soccer feet 1.78 -> 1.85 (README, "Measured")
   fit_weight_floor: {feet: 0.5}
   pose_prior_sigma: {default: 0.3}
+  # beyond a joint limit (solver.pose_search.limbs: no elbow or knee bends backwards) the pose prior
+  # costs l_prior x (violation / joint_limit_sigma)^2
+  joint_limit_sigma: 0.01
   iterations_flip: 4
   iterations_joints: 5
   pose_depth_stages: [3, 5, 8]
@@ -99,14 +102,16 @@ solver:
         bend_deg: [0, 30, 60, 90, 120, 150]
         bend_range_deg: [0, 150]
         twist_deg: [-120, -60, 0, 60, 120, 180]
-        limits: [[-1, 0, 0, 0.5]]
+        # across the body at most 30 degrees past the midline, behind the body at most about 50 degrees
+        limits: [[-1, 0, 0, 0.5], [0, 0, -1, 0.75]]
       leg:
         joints: [left_hip, left_knee, left_ankle]
         bend: [0, 0, -1]
         bend_deg: [0, 30, 60, 90, 120, 150]
         bend_range_deg: [0, 150]
         twist_deg: [-30, 0, 30]
-        limits: [[-1, 0, 0, 0.45], [0, 0, -1, 0.6], [0, 1, 0, 0.6]]
+        # inwards at most about 27 degrees, outwards about 50, backwards about 37, up to 37 above horizontal
+        limits: [[-1, 0, 0, 0.45], [1, 0, 0, 0.75], [0, 0, -1, 0.6], [0, 1, 0, 0.6]]
 # A standing person's points lie within 2-3 median radii of the median point, a floor around the
 # feet within 3-4; support planes: 1 cm slab, at least 1% of the points, the rest at least 25 cm above.
 cleaning:

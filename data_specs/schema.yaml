@@ -89,6 +89,7 @@ keys:
       cpl_part_factor: {type: map, values: {type: number, min: 0}, required: true, doc: E_cpl multiplier per semantic body part}
       pose_prior_sigma: {type: map, values: {type: number, min: 0}, required: true, doc: pose prior std (rad), key default or a joint name}
       pose_prior_axis_sigma: {type: map, values: {type: list, items: {type: number, min: 0}}, default: {}, doc: "per joint name, the pose prior std (rad) of each axis-angle component (x, y, z in the rest frame: x left-right, y up, z forward), e.g. a near-hinge knee [0.3, 0.05, 0.05]"}
+      joint_limit_sigma: {type: number, min: 0, default: 0.01, doc: "E_prior's penalty beyond a joint limit of solver.pose_search.limbs (bend range, upper-bone half-spaces): l_prior x (violation / this)^2, violation in rad (direction cosines for the half-spaces)"}
       iterations_flip: {type: int, min: 0, required: true, doc: first-depth-stage iterations per front/back candidate}
       iterations_joints: {type: int, min: 0, required: true, doc: Gauss-Newton iterations of the joint (landmark) initialisation}
       pose_depth_stages: {type: list, items: {type: int}, required: true, doc: globals sub-stages freeing joints up to this tree depth (SMPL - 3 ankles and spine3, 5 shoulders and head, 8 all)}

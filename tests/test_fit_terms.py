@@ -218,3 +218,39 @@ def test_cloth_terms_leave_out_cloth_facing_away(setup):
         assert np.allclose(g.r, o.r) and np.isclose(g.energy, o.energy)
     plain = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, None, body_normals, None)
     assert sum(len(t.r) for t in plain) == n
+
+
+def test_joint_limits_penalise_only_beyond_the_limits():
+    """Zero inside the limits (rest pose); a knee bent backwards costs its overshoot; an arm pointing across
+    the body and a leg raised high cost their half-spaces; the Jacobian matches finite differences."""
+    from scipy.spatial.transform import Rotation
+
+    from toolkit.body.limbs import joint_limits, minimal_rotation, unit
+    from toolkit.body.model import load_model
+    from toolkit.specs import load_spec
+
+    model = load_model("test")
+    lim = joint_limits(list(model.joint_names), model.parents, model.rest_joints(),
+                       load_spec("buff")["solver"]["pose_search"]["limbs"])
+    assert sorted(l.name for l in lim.limbs) == ["left_arm", "left_leg", "right_arm", "right_leg"]
+    free = np.ones(24, bool)
+    free[0] = False
+    state = T.BodyState(np.zeros((24, 3)), np.zeros(3), np.zeros(model.n_betas), np.zeros((model.n_vertices, 3)))
+    assert T.limit_term(state, lim, 0.1, 0.01, free).energy == 0.0
+    knee = next(l for l in lim.limbs if l.name == "left_leg")
+    back = state.copy()
+    back.pose[knee.mid] = -(knee.phi0 + 0.2) * knee.h0
+    assert np.isclose(T.limit_term(back, lim, 0.1, 0.01, free).energy, 0.1 * (0.2 / 0.01) ** 2)
+    held = free.copy()
+    held[knee.mid] = False
+    assert T.limit_term(back, lim, 0.1, 0.01, held).energy == 0.0
+    rng = np.random.default_rng(4)
+    wild = T.BodyState(rng.normal(size=(24, 3)) * 0.3, np.zeros(3), np.zeros(model.n_betas),
+                       np.zeros((model.n_vertices, 3)))
+    arm, leg = (next(l for l in lim.limbs if l.name == n) for n in ("left_arm", "right_leg"))
+    for limb, u in ((arm, [-0.9, -0.4, 0.2]), (leg, [0.0, 0.8, 0.6])):
+        wild.pose[limb.root] = Rotation.from_matrix(minimal_rotation(limb.u0, unit(np.array(u)))).as_rotvec()[0]
+    wild.pose[knee.mid] = -(knee.phi0 + 0.2) * knee.h0 + 0.05 * rng.normal(size=3)
+    lin = T.limit_term(wild, lim, 0.1, 0.01, free)
+    assert np.count_nonzero(lin.r) == 3
+    _fd_check(model, wild, lambda st: T.limit_term(st, lim, 0.1, 0.01, free))

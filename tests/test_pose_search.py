@@ -65,6 +65,24 @@ def test_pose_library_is_distinct_and_reproducible(model):
     assert len(SMPL_PARENTS) == model.n_joints and np.array_equal(SMPL_PARENTS, model.parents)
 
 
+def test_random_poses_lie_within_the_joint_limits(model, spec):
+    """The `random` family's limbs cost nothing in the fit's joint-limit penalty, and reach over most of
+    the bend range."""
+    from toolkit.body.limbs import joint_limits
+    from toolkit.fit import terms as T
+
+    J0 = model.rest_joints()
+    lim = joint_limits(list(model.joint_names), model.parents, J0, spec["solver"]["pose_search"]["limbs"])
+    pose, _ = trajectory("random", 40, 60.0, np.random.default_rng(5), J0)
+    free = np.ones(model.n_joints, dtype=bool)
+    bends = []
+    for p in pose:
+        state = T.BodyState(p, np.zeros(3), np.zeros(model.n_betas), np.zeros((model.n_vertices, 3)))
+        assert T.limit_term(state, lim, 1.0, 1.0, free).energy < 1e-18
+        bends.extend(l.phi0 + p[l.mid] @ l.h0 for l in lim.limbs)
+    assert np.ptp(bends) > 0.8 * (lim.hi - lim.lo).max()
+
+
 def test_search_keeps_elbows_and_knees_within_limits(model, spec):
     """Every candidate bends elbows and knees the anatomical way only, within the spec's range."""
     rng = np.random.default_rng(3)

@@ -6,6 +6,11 @@ the hinge axis h (unit, perpendicular to u) and the bend phi (rad, 0 = straight;
 h, so phi >= 0 bends the middle joint the anatomical way only). `limb_rotations` turns (u, h, phi)
 into the local rotations of the root and middle joints, for any number of limb poses at once; the
 synthetic pose library and the cold-start pose search share it.
+
+Joint limits (the data spec's `solver.pose_search.limbs`, given for the left limbs, the right ones
+mirrored in x): the bend within a range, and the upper bone's direction inside half-spaces
+u . a <= c. `joint_limits` gathers them per limb for the LM fit's penalty (toolkit.fit.terms.limit_term)
+and the synthetic `random` poses.
 """
 
 from __future__ import annotations
@@ -90,3 +95,60 @@ def twisted_hinges(limb: Limb, u: np.ndarray, twist: np.ndarray) -> np.ndarray:
     rotation from u0 to u, then turned about u by twist (K,) rad."""
     h = np.einsum("kab,b->ka", minimal_rotation(limb.u0, u), limb.h0)
     return np.einsum("kab,kb->ka", rotation_about(u, twist), h)
+
+
+def mirror_name(name: str) -> str:
+    """The right-side joint name of a left-side one (other names unchanged)."""
+    return name.replace("left_", "right_") if name.startswith("left_") else name
+
+
+def half_spaces(limits: list, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """Half-spaces [ax, ay, az, c] given for the left side (u . a <= c) as a (H, 3), c (H,) for a side
+    (the right mirrored in x)."""
+    L = np.asarray(limits, dtype=np.float64).reshape(-1, 4)
+    a = L[:, :3] * (np.array([1.0, 1.0, 1.0]) if side == "left" else np.array([-1.0, 1.0, 1.0]))
+    return a, L[:, 3]
+
+
+def within_limits(u: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(K,) bool: directions u (K, 3) inside the half-spaces a (H, 3), c (H,)."""
+    return np.all(u @ a.T <= c, axis=1)
+
+
+@dataclass
+class JointLimits:
+    """The limits of L limbs: their Limb (rest geometry, `limbs`), kind (spec key) and side, bend range lo, hi
+    (L,) rad, and the upper bones' half-spaces a (L, H, 3), c (L, H) (padded with a = 0, c = 1: never active)."""
+
+    limbs: list
+    kinds: list
+    sides: list
+    lo: np.ndarray
+    hi: np.ndarray
+    a: np.ndarray
+    c: np.ndarray
+
+
+def joint_limits(joint_names: list[str], parents: np.ndarray, rest_joints: np.ndarray, spec: dict) -> JointLimits:
+    """The limits of every limb in spec (the data spec's `solver.pose_search.limbs`: per kind the chain
+    `joints`, `bend` direction, `bend_range_deg` and `limits`, left side) on both sides, for a model with
+    these joint names, parents (J,) and rest joints (J, 3); limbs whose joints the model lacks are left out."""
+    limbs, kinds, sides, lo, hi, planes = [], [], [], [], [], []
+    for kind, ks in spec.items():
+        for side in ("left", "right"):
+            chain = tuple(ks["joints"]) if side == "left" else tuple(mirror_name(n) for n in ks["joints"])
+            if not all(n in joint_names for n in chain):
+                continue
+            limbs.append(make_limb(f"{side}_{kind}", list(joint_names), parents, rest_joints, chain,
+                                   np.asarray(ks["bend"], dtype=np.float64)))
+            kinds.append(kind)
+            sides.append(side)
+            lo_deg, hi_deg = ks["bend_range_deg"]
+            lo.append(np.deg2rad(lo_deg))
+            hi.append(np.deg2rad(hi_deg))
+            planes.append(half_spaces(ks["limits"], side))
+    H = max([len(c) for _, c in planes], default=0)
+    a, c = np.zeros((len(planes), H, 3)), np.ones((len(planes), H))
+    for i, (ai, ci) in enumerate(planes):
+        a[i, :len(ci)], c[i, :len(ci)] = ai, ci
+    return JointLimits(limbs, kinds, sides, np.array(lo), np.array(hi), a, c)

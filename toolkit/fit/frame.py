@@ -146,8 +146,10 @@ class Clock:
         return {**self.parts, "total": time.perf_counter() - self.start, "cpu": time.process_time() - self.cpu_start}
 
 
-def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState, warm: bool) -> tuple[T.BodyState, int]:
-    """The globals stage (pose, translation, beta; T_Est fixed) on the proxy vertices: (state, evaluations).
+def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
+                   warm: bool) -> tuple[T.BodyState, float, int]:
+    """The globals stage (pose, translation, beta; T_Est fixed) on the proxy vertices: (state, energy of
+    its last sub-stage (inf without any), evaluations).
 
     Not warm (a first state found for this scan): one sub-stage per solver.pose_depth_stages depth on the
     `coarse` objective, the first with the Geman-McClure scale annealed over solver.sigma_m, then the full
@@ -161,15 +163,15 @@ def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState, warm: 
         stages.append((obj, int(depth.max())))
     if not obj.free.any():
         stages = []
-    n = 0
+    n, energy = 0, np.inf
     for k, (o, max_depth) in enumerate(stages):
         free = obj.free.copy()
         free[:3 * model.n_joints] &= np.repeat(depth <= max_depth, 3)
-        state, _, _, n_it = iterate(o, partial(evaluate_proxy, o, n_skin=int(s["globals_skin_points"])), state,
+        state, energy, _, n_it = iterate(o, partial(evaluate_proxy, o, n_skin=int(s["globals_skin_points"])), state,
                                     s["iterations_globals"], sig if (k == 0 and not warm) else sig[-1:], False,
                                     free, obj.proxy.model.n_vertices)
         n += n_it
-    return state, n
+    return state, energy, n
 
 
 def free_form_stage(obj: Objective, state: T.BodyState, warm: bool) -> tuple[T.BodyState, list, int]:
@@ -186,10 +188,18 @@ def free_form_stage(obj: Objective, state: T.BodyState, warm: bool) -> tuple[T.B
     return state, terms, n
 
 
-def solve(obj: Objective, coarse: Objective, state: T.BodyState, warm: bool, clock: Clock,
+def solve(obj: Objective, coarse: Objective, starts: list[T.BodyState], warm: bool, clock: Clock,
           evaluations: int = 0) -> FrameFit:
-    """Both stages from a first state (`evaluations` spent finding it), timed by `clock`: the FrameFit."""
-    state, n_globals = globals_stages(obj, coarse, state, warm)
+    """Both stages from first states `starts` (`evaluations` spent finding them), timed by `clock`: the
+    globals stage from each, the free-form stage from the one whose globals end with the lowest energy;
+    the FrameFit."""
+    n_globals, best = 0, None
+    for start in starts:
+        state, energy, n = globals_stages(obj, coarse, start, warm)
+        n_globals += n
+        if best is None or energy < best[1]:
+            best = (state, energy)
+    state = best[0]
     clock.lap("globals")
     state, terms, n_free = free_form_stage(obj, state, warm)
     clock.lap("free_form")

@@ -7,8 +7,8 @@
   Gauss-Newton on the joints.
 - `automatic`: no previous frame and no landmarks: the candidates of the pose search over the kinematic
   tree (toolkit.fit.pose_search: any pose, from the scan points alone) and the upright pose facing
-  either way along the scan's thinnest horizontal axis; a few globals iterations on each and the best
-  kept.
+  either way along the scan's thinnest horizontal axis; a few globals iterations on each; the best
+  after them and the search's first go on to the globals stage, which keeps the lower energy.
 
 `registration_start` chooses among them for stage 1 and returns the objective a cold start aligns with
 first (every point skin; toolkit.fit.objective.all_skin_objective).
@@ -25,7 +25,7 @@ from toolkit.body.model import BodyModel
 from toolkit.errors import UnderclothError
 from toolkit.fit import terms as T
 from toolkit.fit.frame import FrameFit, iterate
-from toolkit.fit.objective import Objective, all_skin_objective, evaluate_proxy, joint_depth
+from toolkit.fit.objective import Objective, all_skin_objective, evaluate_proxy, joint_depth, priors
 from toolkit.fit.solver import solve_step
 from toolkit.scan import Scan
 
@@ -76,8 +76,7 @@ def from_joints(obj: Objective, state: T.BodyState, joints: np.ndarray) -> T.Bod
     for _ in range(obj.s["iterations_joints"]):
         body = T.BodyState(state.pose, state.trans, state.beta, state.D[px.ids]).linearise(px.model)
         jt = T.joint_residuals(body, px.model.J_regressor, joints, valid, obj.unit)
-        priors = T.prior_terms(state, obj.pose_sigma, obj.w["prior"], obj.pose_free, obj.hold_beta)
-        dx, _, _ = solve_step([jt, *priors], len(free), px.model.n_vertices, free, False, damping=obj.s["damping"])
+        dx, _, _ = solve_step([jt, *priors(obj, state)], len(free), px.model.n_vertices, free, False, damping=obj.s["damping"])
         state = state.with_step(dx, None)
     return state
 
@@ -115,39 +114,44 @@ def upright_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -
     return out
 
 
-def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[T.BodyState, int]:
-    """The best of the pose search's candidates (toolkit.fit.pose_search, on the scan points (P, 3) near
-    the person) and the two upright ones after solver.iterations_flip globals iterations each (trunk and
-    legs only, the first Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse`
-    objective: (state, evaluations)."""
+def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[list[T.BodyState], int]:
+    """First states of a cold start on the scan points (P, 3) near the person, shape beta (B,): the pose
+    search's candidates (toolkit.fit.pose_search) and the two upright states, ranked by the search's own
+    score (body on the scan, scan covered), each after solver.iterations_flip globals iterations (trunk
+    and legs only, the first Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse`
+    objective. Returned: the one of lowest energy after those iterations and, when another, the one the
+    search ranks first (its score judges unusual arms and legs better, the LM's energy poses near
+    upright; the globals stage runs from both and keeps the lower energy); (states, evaluations)."""
     from toolkit.fit.pose_search import search
 
     model, s = coarse.model, coarse.s
     trunk_free = coarse.free.copy()
     trunk_free[:3 * model.n_joints] &= np.repeat(joint_depth(model.parents) <= s["pose_depth_stages"][0], 3)
     flip_eval = partial(evaluate_proxy, coarse, n_skin=int(s["flip_skin_points"]))
-    best, n = None, 0
-    candidates = search(_robust_body_points(points), model, beta, s["pose_search"])
-    for cand in candidates + upright_candidates(model, points, beta):
+    ranked = search(_robust_body_points(points), model, beta, s["pose_search"],
+                    also=upright_candidates(model, points, beta))
+    states, energies, n = [], [], 0
+    for cand in ranked:
         c_state, c_energy, _, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
                                              [float(s["sigma_m"][0])], False, trunk_free,
                                              coarse.proxy.model.n_vertices)
+        states.append(c_state)
+        energies.append(c_energy)
         n += n_it
-        if best is None or c_energy < best[1]:
-            best = (c_state, c_energy)
-    return best[0], n
+    best = int(np.argmin(energies))
+    return [states[best]] + ([states[0]] if best != 0 else []), n
 
 
 def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,
-                       joints: np.ndarray | None) -> tuple[T.BodyState, Objective, bool, int]:
-    """Stage 1's first state of a frame: from given joints when there are any, else from the previous frame's
-    fit, else automatic (aligned with every point skin first when some are cloth). Returns (state, the
-    objective of the first globals sub-stages, warm: whether the state is a previous fit's, evaluations)."""
+                       joints: np.ndarray | None) -> tuple[list[T.BodyState], Objective, bool, int]:
+    """Stage 1's first states of a frame: from given joints when there are any, else from the previous
+    frame's fit, else automatic (aligned with every point skin first when some are cloth). Returns (states,
+    the objective of the first globals sub-stages, warm: whether the state is a previous fit's, evaluations)."""
     model = obj.model
     if joints is not None:
-        return from_joints(obj, rest_state(model), joints), obj, False, 0
+        return [from_joints(obj, rest_state(model), joints)], obj, False, 0
     if previous is not None:
-        return warm_state(model, previous.pose, previous.trans, previous.beta, previous.T_Est), obj, True, 0
+        return [warm_state(model, previous.pose, previous.trans, previous.beta, previous.T_Est)], obj, True, 0
     coarse = all_skin_objective(obj, scan) if obj.any_cloth else obj
-    state, n = automatic(coarse, scan.points, np.zeros(model.n_betas))
-    return state, coarse, False, n
+    starts, n = automatic(coarse, scan.points, np.zeros(model.n_betas))
+    return starts, coarse, False, n

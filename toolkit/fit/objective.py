@@ -9,7 +9,9 @@
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
   stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`).
-- E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I).
+- E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I), and the joint limits of
+  elbows and knees (bend range, upper-bone direction; toolkit.body.limbs) as a penalty beyond them
+  (solver.joint_limit_sigma).
 - With given landmarks (init_joints.npz) and weights.joints > 0, the joints term.
 
 The residuals and Jacobians are in toolkit.fit.terms; weights are a data spec's `weights`, settings its
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from toolkit.body.limbs import JointLimits, joint_limits
 from toolkit.body.model import BodyModel
 from toolkit.body.parts import semantic_groups
 from toolkit.errors import UnderclothError
@@ -30,7 +33,7 @@ from toolkit.fit import terms as T
 from toolkit.geometry import GeodesicField, PointIndex, mesh_edges, vertex_normals
 from toolkit.scan import Scan
 
-TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior", "joints")
+TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior", "joint_limits", "joints")
 
 
 @dataclass
@@ -65,7 +68,7 @@ def proxy(model: BodyModel, n_target: int) -> Proxy:
 class Objective:
     """Everything fixed during one frame's fit: the model, settings s and weights w, the length unit, the
     E_skin point subset, the scan with its skin flags and KD-tree, the geodesic field of E_fit's weights,
-    E_cpl's operator K, the pose prior sigmas, the optimised variables (pose_free (J,), free (P,) over
+    E_cpl's operator K, the pose prior sigmas and joint limits, the optimised variables (pose_free (J,), free (P,) over
     [pose | trans | beta], hold_pose, hold_beta), the globals-stage proxy, and given joints (J, 3) or None."""
 
     model: BodyModel
@@ -83,6 +86,7 @@ class Objective:
     geodesic: GeodesicField | None
     K: sp.csr_matrix
     pose_sigma: np.ndarray
+    limits: JointLimits
     pose_free: np.ndarray
     free: np.ndarray
     hold_pose: bool
@@ -126,7 +130,8 @@ def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, 
                      scan_is_skin=is_skin, any_skin=any_skin, any_cloth=any_cloth,
                      index=PointIndex(scan.points) if index is None else index,
                      geodesic=geodesic(model) if any_skin and any_cloth else None,
-                     K=coupling(model, s, w["cpl"], unit), pose_sigma=pose_sigma(model, s), pose_free=pose_free,
+                     K=coupling(model, s, w["cpl"], unit), pose_sigma=pose_sigma(model, s),
+                     limits=model_limits(model, s), pose_free=pose_free,
                      free=free_mask(model, hold_pose, hold_beta), hold_pose=hold_pose, hold_beta=hold_beta,
                      proxy=proxy(model, int(s["proxy_vertices"])),
                      joints=joints if joints is not None and w["joints"] > 0 else None)
@@ -209,6 +214,21 @@ def pose_sigma(model: BodyModel, s: dict) -> np.ndarray:
     return sig
 
 
+def model_limits(model: BodyModel, s: dict) -> JointLimits:
+    """The joint limits of the model's limbs (solver.pose_search.limbs), cached per model and limbs."""
+    key = ("fit_limits", repr(s["pose_search"]["limbs"]))
+    if key not in model._cache:
+        model._cache[key] = joint_limits(list(model.joint_names), model.parents, model.rest_joints(),
+                                         s["pose_search"]["limbs"])
+    return model._cache[key]
+
+
+def priors(obj: Objective, state: T.BodyState) -> list[T.TermLin]:
+    """E_prior at a state: the pose and shape priors and the joint-limit penalty (l_prior each)."""
+    return [*T.prior_terms(state, obj.pose_sigma, obj.w["prior"], obj.pose_free, obj.hold_beta),
+            T.limit_term(state, obj.limits, obj.w["prior"], float(obj.s["joint_limit_sigma"]), obj.pose_free)]
+
+
 def joint_depth(parents: np.ndarray) -> np.ndarray:
     """(J,) depth of every joint in the kinematic tree (root 0)."""
     depth = np.zeros(len(parents), dtype=np.int64)
@@ -281,7 +301,7 @@ def evaluate(obj: Objective, state: T.BodyState, sigma: float, with_globals: boo
                                obj.s["normal_min_dot"]))
     out.extend(data_terms(obj, body, sigma, False, None))
     out.append(T.coupling_term(state.D, obj.K))
-    out.extend(T.prior_terms(state, obj.pose_sigma, w["prior"], obj.pose_free, obj.hold_beta))
+    out.extend(priors(obj, state))
     if with_globals:
         out.extend(joint_terms(obj, body, model.J_regressor))
     return out, sum(t.energy for t in out)
@@ -302,7 +322,7 @@ def evaluate_proxy(obj: Objective, state: T.BodyState, sigma: float, n_skin: int
         out.append(T.skin_vertex_term(body, n, obj.skin_points[:n_skin], w["skin"], sigma, obj.unit,
                                       obj.skin_normals[:n_skin], obj.s["normal_min_dot"]))
     out.extend(data_terms(obj, body, sigma, True, px.ids, n))
-    out.extend(T.prior_terms(state, obj.pose_sigma, w["prior"], obj.pose_free, obj.hold_beta))
+    out.extend(priors(obj, state))
     out.extend(joint_terms(obj, body, px.model.J_regressor))
     return out, sum(t.energy for t in out)
 

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from toolkit.body.limbs import Limb, limb_rotations, make_limb, rotation_about, twisted_hinges, unit
+from toolkit.body.limbs import (Limb, half_spaces, joint_limits, limb_rotations, rotation_about, twisted_hinges,
+                                unit, within_limits)
 from toolkit.body.model import BodyModel
 from toolkit.fit.terms import BodyState
 
@@ -70,10 +71,6 @@ class PartBody:
         return out
 
 
-def _mirror_name(name: str) -> str:
-    return name.replace("left_", "right_") if name.startswith("left_") else name
-
-
 def part_body(model: BodyModel, beta: np.ndarray, s: dict) -> PartBody:
     """The rigid-part body of a model with shape beta (B,) for settings s (the spec's pose_search)."""
     V, Jr = model.rest_shape(beta), model.rest_joints(beta)
@@ -94,24 +91,28 @@ def part_body(model: BodyModel, beta: np.ndarray, s: dict) -> PartBody:
         perp = np.linalg.norm((P - c) - np.outer(t, axis), axis=1)
         radius[j] = np.percentile(perp, 60)
     names = list(model.joint_names)
-    limbs = []
-    for kind, spec in s["limbs"].items():
-        for side in ("left", "right"):
-            chain = tuple(spec["joints"]) if side == "left" else tuple(_mirror_name(n) for n in spec["joints"])
-            if all(n in names for n in chain):
-                bend = np.asarray(spec["bend"], dtype=np.float64)
-                limbs.append((kind, side, make_limb(f"{side}_{kind}", names, model.parents, Jr, chain, bend)))
+    lim = joint_limits(names, model.parents, Jr, s["limbs"])
+    limbs = list(zip(lim.kinds, lim.sides, lim.limbs))
     return PartBody(joints=Jr, parents=np.asarray(model.parents), points=V[pick], part=part[pick], cap_a=cap_a,
                     cap_b=cap_b, radius=radius, limbs=limbs, names=names, floor_height=float(Jr[0, 1] - V[:, 1].min()))
 
 
-def forward_kinematics(body: PartBody, R: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(body: PartBody, R: np.ndarray, trans: np.ndarray,
+                       moving: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """World rotations (K, J, 3, 3) and joint positions (K, J, 3) of local rotations R (K, J, 3, 3) and
-    translations trans (K, 3) (the root joint moves by trans, as in pose_body)."""
+    translations trans (K, 3) (the root joint moves by trans, as in pose_body). moving (J,) bool, not the
+    root: the hypotheses differ only in these joints' rotations (and share trans), so the others are
+    computed once, from hypothesis 0 (a non-moving descendant of a moving joint is then not valid)."""
     K, nj = R.shape[:2]
-    Rw, pos = np.empty_like(R), np.empty((K, nj, 3))
-    Rw[:, 0], pos[:, 0] = R[:, 0], body.joints[0] + trans
-    for j in range(1, nj):
+    if moving is not None:
+        Rw0, pos0 = forward_kinematics(body, R[:1], trans[:1])
+        Rw, pos = np.repeat(Rw0, K, axis=0), np.repeat(pos0, K, axis=0)
+        joints = np.flatnonzero(moving)
+    else:
+        Rw, pos = np.empty_like(R), np.empty((K, nj, 3))
+        Rw[:, 0], pos[:, 0] = R[:, 0], body.joints[0] + trans
+        joints = range(1, nj)
+    for j in joints:
         p = body.parents[j]
         Rw[:, j] = Rw[:, p] @ R[:, j]
         pos[:, j] = pos[:, p] + Rw[:, p] @ (body.joints[j] - body.joints[p])
@@ -205,7 +206,7 @@ class _Scorer:
         others get inf. coarse: with the wider scale sigma_coarse_m (a coarse grid's candidates are far
         from any exact fit)."""
         sigma = float(self.s["sigma_coarse_m" if coarse else "sigma_m"])
-        Rw, pos = forward_kinematics(self.body, R, trans)
+        Rw, pos = forward_kinematics(self.body, R, trans, moving)
         e = self.forward(Rw, pos, moving, sigma)
         d_fixed = self.capsule_distance(Rw[:1], pos[:1], fixed, self.q)[0]
         open_q = d_fixed > float(self.s["explained_m"])
@@ -229,16 +230,6 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
     phi = np.pi * (1 + 5 ** 0.5) * i
     r = np.sqrt(1 - z * z)
     return np.column_stack([r * np.cos(phi), z, r * np.sin(phi)])
-
-
-def _within_limits(u: np.ndarray, limits: list, side: str) -> np.ndarray:
-    """(K,) bool: directions u (K, 3) inside the half-spaces [ax, ay, az, c] (u . a <= c, given for the
-    left side; mirrored for the right)."""
-    ok = np.ones(len(u), dtype=bool)
-    for ax, ay, az, c in limits:
-        a = np.array([ax if side == "left" else -ax, ay, az])
-        ok &= u @ a <= c
-    return ok
 
 
 def _root_stage(sc: _Scorer, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -355,7 +346,7 @@ def _limb_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray, kind: str, side: 
         seeds = ((R[limb.root] @ limb.u0)[None], (R[limb.root] @ limb.h0)[None], np.array([_bend_of(R, limb)]))
     else:
         dirs = _fibonacci_sphere(int(s["directions"]))
-        dirs = dirs[_within_limits(dirs, ls["limits"], side)]
+        dirs = dirs[within_limits(dirs, *half_spaces(ls["limits"], side))]
         h = twisted_hinges(limb, dirs, np.zeros(len(dirs)))
         upper = np.zeros_like(moving)
         upper[limb.root] = True
@@ -406,7 +397,7 @@ def _neighbours(u, h, phi, step: float, side: str, limits: list):
     U = np.concatenate(tilt)
     H = np.tile(h, (len(tilt), 1))
     PH = np.tile(phi, len(tilt))
-    ok = _within_limits(U, limits, side)
+    ok = within_limits(U, *half_spaces(limits, side))
     ok[: len(u)] = True
     U, H, PH = U[ok], H[ok], PH[ok]
     n = len(U)
@@ -429,10 +420,12 @@ def _search_parts(sc: _Scorer, R: np.ndarray, trans: np.ndarray, limbs: list, sp
     return R
 
 
-def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, index=None) -> list[BodyState]:
+def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, index=None,
+           also: list[BodyState] = ()) -> list[BodyState]:
     """Cold-start candidates for scan points (P, 3) (metres, Y up, outliers removed), the model with
     shape beta (B,), settings s (the spec's `solver.pose_search`): the `candidates` best BodyStates
-    (pose (J, 3), trans (3,), beta, D = 0), lowest energy first. index: a PointIndex of the points."""
+    (pose (J, 3), trans (3,), beta, D = 0) and the states `also` (other first guesses, scored the
+    same way), lowest energy first. index: a PointIndex of the points."""
     from toolkit.geometry import PointIndex
 
     index = PointIndex(points) if index is None else index
@@ -455,5 +448,8 @@ def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, inde
             found[k] = _search_parts(sc, found[k], trans[k], body.limbs, True, fine_only=True)
     order = np.argsort(sc.total(found, trans))[: int(s["candidates"])]
     pose = Rotation.from_matrix(found[order].reshape(-1, 3, 3)).as_rotvec().reshape(len(order), -1, 3)
-    return [BodyState(p, t.copy(), np.asarray(beta, dtype=np.float64).copy(), np.zeros((model.n_vertices, 3)))
-            for p, t in zip(pose, trans[order])]
+    out = [BodyState(p, t.copy(), np.asarray(beta, dtype=np.float64).copy(), np.zeros((model.n_vertices, 3)))
+           for p, t in zip(pose, trans[order])] + list(also)
+    R = np.stack([Rotation.from_rotvec(c.pose).as_matrix() for c in out])
+    e = sc.total(R, np.stack([c.trans for c in out]))
+    return [out[k] for k in np.argsort(e, kind="stable")]

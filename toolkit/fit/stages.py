@@ -33,9 +33,9 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
         obj = objective(scan, model, skin_mask(scan, labels), weights, settings, hold_pose=False, hold_beta=False,
                         seed=seed, joints=joints)
         clock.lap("setup")
-        state, coarse, warm, n = registration_start(obj, scan, previous, joints)
+        starts, coarse, warm, n = registration_start(obj, scan, previous, joints)
         clock.lap("init")
-        return solve(obj, coarse, state, warm, clock, n)
+        return solve(obj, coarse, starts, warm, clock, n)
 
 
 def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
@@ -50,7 +50,7 @@ def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, wei
         clock.lap("setup")
         state = rest_state(model, beta)
         clock.lap("init")
-        return solve(obj, obj, state, False, clock)
+        return solve(obj, obj, [state], False, clock)
 
 
 def refine_frame(scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
@@ -67,4 +67,4 @@ def refine_frame(scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict
         clock.lap("setup")
         state = warm_state(model, registration.pose, registration.trans, beta, template)
         clock.lap("init")
-        return solve(obj, obj, state, True, clock)
+        return solve(obj, obj, [state], True, clock)

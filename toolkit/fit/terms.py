@@ -23,7 +23,8 @@ from functools import partial
 import numpy as np
 import scipy.sparse as sp
 
-from toolkit.body.jacobians import BodyJacobian, body_jacobian
+from toolkit.body.jacobians import BodyJacobian, body_jacobian, left_jacobian_so3
+from toolkit.body.lbs import rodrigues
 from toolkit.body.model import BodyModel
 from toolkit.geometry import MeshQuery, PointIndex, outside_mask
 
@@ -283,6 +284,36 @@ def prior_terms(state: BodyState, pose_sigma: np.ndarray, weight: float, pose_fr
     Jb[:, npose + 3:] = sb * np.eye(nb)
     return (TermLin("pose_prior", rp, Jp, energy=float(rp @ rp)),
             TermLin("shape_prior", rb, Jb, energy=float(rb @ rb)))
+
+
+def limit_term(state: BodyState, limits, weight: float, sigma: float, pose_free: np.ndarray) -> TermLin:
+    """E_prior's joint limits (toolkit.body.limbs.JointLimits) as a penalty, zero inside the limits: per limb
+    the bend b = phi0 + h0 . r_mid (the middle joint's rotation about its hinge) beyond [lo, hi], and the
+    upper bone's direction u = R(r_root) u0 beyond each half-space u . a <= c, each residual
+    sqrt(weight) x violation / sigma (rad; direction cosines for the half-spaces); limbs whose joint is not
+    in pose_free (J,) bool add nothing."""
+    npose = state.pose.size
+    P = npose + 3 + state.beta.size
+    k = np.sqrt(weight) / sigma
+    L = limits.limbs
+    mid, root = np.array([l.mid for l in L], dtype=np.int64), np.array([l.root for l in L], dtype=np.int64)
+    h0 = np.array([l.h0 for l in L]).reshape(-1, 3)
+    b = np.array([l.phi0 for l in L]) + np.einsum("la,la->l", state.pose[mid], h0)
+    r_bend = k * (b - np.clip(b, limits.lo, limits.hi)) * pose_free[mid]
+    J_bend = np.zeros((len(L), P))
+    J_bend[np.arange(len(L))[:, None], 3 * mid[:, None] + np.arange(3)] = k * h0 * (r_bend != 0)[:, None]
+    u0 = np.array([l.u0 for l in L]).reshape(-1, 3)
+    u = np.einsum("lab,lb->la", rodrigues(state.pose[root]), u0)
+    g = np.einsum("lha,la->lh", limits.a, u) - limits.c
+    active = (g > 0) & pose_free[root][:, None]
+    r_dir = k * np.where(active, g, 0.0)
+    # d u / d r = -[u]x Jl(r), so d (a . u) / d r = -Jl^T (a x u)
+    rows = -np.einsum("lba,lhb->lha", left_jacobian_so3(state.pose[root]), np.cross(limits.a, u[:, None]))
+    J_dir = np.zeros((*g.shape, P))
+    l_idx, h_idx = np.nonzero(active)
+    J_dir[l_idx[:, None], h_idx[:, None], 3 * root[l_idx, None] + np.arange(3)] = k * rows[l_idx, h_idx]
+    r = np.concatenate([r_bend, r_dir.ravel()])
+    return TermLin("joint_limits", r, np.concatenate([J_bend, J_dir.reshape(-1, P)]), energy=float(r @ r))
 
 
 def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: np.ndarray, unit: float,

@@ -5,17 +5,20 @@ of the sequence is an independent random instance of the family (its own facing 
 angles and shape of the pose), so a sequence of F frames holds F distinct poses. Arms: `t_pose`,
 `arms_v` (raised overhead in a V), `arms_crossed`, `hands_on_hips`, `hands_behind_back`,
 `reach_forward`; legs and trunk: `leg_raised` (one leg), `squat`, `lunge`, `bend_forward`, `turned`
-(trunk twisted); `random`: every limb, the spine and the head at random within joint limits.
+(trunk twisted); `random`: every limb at random within the fit's joint limits, the spine and the head
+at random.
 Limbs are posed by bone directions (toolkit.body.limbs), so elbows and knees only bend the
 anatomical way. Axes as in toolkit.synth.motion: Y up, the body faces +Z, +X is its left.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from toolkit.body.limbs import limb_rotations, make_limb, rotation_about, twisted_hinges, unit
+from toolkit.body.limbs import half_spaces, limb_rotations, make_limb, rotation_about, twisted_hinges, unit, within_limits
 from toolkit.synth.motion import ACTIONS, J, N_JOINTS, action_trajectory
 
 FAMILIES = ("t_pose", "arms_v", "arms_crossed", "hands_on_hips", "hands_behind_back", "reach_forward",
@@ -187,17 +190,40 @@ def turned(p: KeyPose) -> None:
         t_pose(p)
 
 
+@lru_cache(maxsize=1)
+def joint_limit_spec() -> dict:
+    """The joint limits of the fit (the BUFF data spec's solver.pose_search.limbs, left side)."""
+    from toolkit.specs import load_spec
+
+    return load_spec("buff")["solver"]["pose_search"]["limbs"]
+
+
+def _direction_within(p: KeyPose, kind: str, max_up: float = 1.0) -> np.ndarray:
+    """A direction (3,) uniform over those the joint limits allow a left upper bone of this kind (in its
+    parent's frame), with a y component of at most max_up."""
+    a, c = half_spaces(joint_limit_spec()[kind]["limits"], "left")
+    while True:
+        u = unit(p.rng.normal(size=(64, 3)))
+        ok = within_limits(u, a, c) & (u[:, 1] <= max_up)
+        if ok.any():
+            return u[np.argmax(ok)]
+
+
 def random_pose(p: KeyPose) -> None:
-    """Every limb, the spine and the head at random within (conservative) joint limits."""
+    """Arms and legs at random within the fit's joint limits (upper bones uniform over the directions
+    the limits allow, bends uniform over their range); one leg, chosen at random, stands (pointing down
+    within 45 degrees, bent at most 60) so that the body stands, crouches or kneels instead of sitting in
+    the air; the spine and the head at random (they have no limits in the spec)."""
     p.spine(p.deg(-15, 50), p.deg(-25, 25), p.deg(-40, 40))
     p.rotate("neck", X, p.deg(-20, 30)).rotate("neck", Y, p.deg(-40, 40))
+    lim = joint_limit_spec()
+    standing = ("left", "right")[int(p.rng.integers(2))]
     for side in ("left", "right"):
-        d = unit(p.rng.normal(size=3))
-        d[0] = abs(d[0]) * 0.9 - 0.3 * abs(d[2])
-        p.limb(side, "arm", unit(d), p.deg(0, 140), p.deg(-120, 120))
-        flex, abd = p.deg(-20, 80), p.deg(-10, 40)
-        p.limb(side, "leg", np.array([np.sin(abd), -np.cos(flex) * np.cos(abd), np.sin(flex)]), p.deg(0, 120),
-               p.deg(-20, 20))
+        p.limb(side, "arm", _direction_within(p, "arm"), p.deg(*lim["arm"]["bend_range_deg"]), p.deg(-120, 120))
+        if side == standing:
+            p.limb(side, "leg", _direction_within(p, "leg", -np.cos(np.deg2rad(45))), p.deg(0, 60), p.deg(-20, 20))
+        else:
+            p.limb(side, "leg", _direction_within(p, "leg"), p.deg(*lim["leg"]["bend_range_deg"]), p.deg(-20, 20))
 
 
 BUILDERS = {"t_pose": t_pose, "arms_v": arms_v, "arms_crossed": arms_crossed, "hands_on_hips": hands_on_hips,
