@@ -87,7 +87,9 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
     is prepared from them, so rejected trials and the final state cost only their residuals.
 
     Iteration k uses the Geman-McClure scale sigmas[min(k, len - 1)]; a trial state is scored with the next
-    iteration's scale (the current state is re-scored from its stored distances, no new query)."""
+    iteration's scale (the current state is re-scored from its stored distances, no new query). A trial
+    that raises the energy is retried with ten times the damping, or, when no global is free (the
+    damping acts on the globals only), with the template step halved."""
     mu = obj.s["damping"]
     unit = obj.unit
 
@@ -100,8 +102,11 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
         energy_next = (sum(t.energy_at(sigma_of(it + 1) / unit) for t in terms)
                        if sigma_of(it + 1) != sigma_of(it) else energy)
         step = prepare_step(terms, len(free), n_vertices, free, with_D)
-        for _ in range(6):
+        for attempt in range(6):
             dx, dD, pred = step(mu)
+            if not free.any() and dD is not None:  # the damping acts on the globals only: shorten the step
+                a = 0.5 ** attempt
+                dD, pred = dD * a, pred * a * (2 - a)
             rot = np.linalg.norm(dx[:state.pose.size].reshape(-1, 3), axis=1).max()
             if rot > obj.s["max_rotation_step"]:  # trust region on joint rotations
                 f = obj.s["max_rotation_step"] / rot
