@@ -242,7 +242,9 @@ def _run_synth(args) -> int:
 
 def _add_benchmark(sub):
     p = sub.add_parser("benchmark", help="synthetic BUFF/INRIA benchmark: method, all-cloth ablation, baselines, report")
-    p.add_argument("--quick", action="store_true", help="a small setting that runs in about 10 minutes on 2 cores")
+    p.add_argument("--quick", action="store_true",
+                   help="a small setting: about 5 minutes with 2 workers on 2 idle cores, longer on shared ones "
+                        "(README, 'Measured figures')")
     p.add_argument("--out", default="out/benchmark", help="folder for data, results and report (default out/benchmark)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--scheduler", default="local", help="'local' or a Dask cluster address tcp://host:port")
