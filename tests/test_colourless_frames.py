@@ -12,7 +12,6 @@ from toolkit.errors import UnderclothError
 from toolkit.pipeline import FitOptions, fit_path
 from toolkit.scan import read_mesh, read_scan, write_ply
 from toolkit.segment.frame import CLOTH
-from toolkit.synth.generate import SynthConfig, generate
 
 pytestmark = pytest.mark.slow
 
@@ -21,11 +20,10 @@ OPTIONS = dict(model="test", frames="0:2")
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
+def dataset(small_buff, tmp_path_factory):
     """Two coloured BUFF-like frames, the first written again without its colours."""
-    root = tmp_path_factory.mktemp("data")
-    generate(SynthConfig(out=root, kind="buff", subjects=1, garments=["shortlong"], actions=["hips"], frames=2,
-                         resolution=3000, seed=1, models={"female": "test", "male": "test"}), progress=False)
+    root = tmp_path_factory.mktemp("data") / "buff"
+    shutil.copytree(small_buff(2), root)
     first = root / "sequences" / "00001" / SEQ / f"{SEQ}.000001.ply"
     write_ply(first, *read_mesh(first))
     assert read_scan(first).colors is None

@@ -20,7 +20,6 @@ from toolkit.errors import UnderclothError
 from toolkit.fit.frame import FrameFit
 from toolkit.pipeline import FitOptions, fit_path, run_baselines
 from toolkit.provenance import LOCK
-from toolkit.synth.generate import SynthConfig, generate
 
 pytestmark = pytest.mark.slow
 
@@ -29,11 +28,8 @@ BASE = dict(model="test", frames="0:2")
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data")
-    generate(SynthConfig(out=root, kind="buff", subjects=1, garments=["shortlong"], actions=["hips"], frames=3,
-                         resolution=3000, seed=1, models={"female": "test", "male": "test"}), progress=False)
-    return root
+def dataset(small_buff):
+    return small_buff(3)
 
 
 @pytest.fixture(scope="module")
