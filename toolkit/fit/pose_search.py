@@ -40,6 +40,7 @@ REFINE_SEEDS = 5
 DIVERSE_DEG = 20.0
 CORE = ("pelvis", "spine1")
 SPINE = ("spine1", "spine2", "spine3")
+CAPSULE_BLOCK = 1 << 16
 
 
 @dataclass
@@ -119,9 +120,15 @@ def forward_kinematics(body: PartBody, R: np.ndarray, trans: np.ndarray,
     return Rw, pos
 
 
-def _place(body: PartBody, Rw: np.ndarray, pos: np.ndarray, X: np.ndarray, owner: np.ndarray) -> np.ndarray:
-    """Rest points X (M, 3) of parts owner (M,) moved rigidly with their parts: (K, M, 3)."""
-    return np.einsum("kmab,mb->kma", Rw[:, owner], X - body.joints[owner]) + pos[:, owner]
+def _place(Rw: np.ndarray, pos: np.ndarray, groups: list, m: int) -> np.ndarray:
+    """m rest points moved rigidly with their parts: (K, m, 3); groups: per part j (j, the points' positions
+    (M_j,) among the m, their rest offsets (M_j, 3) from joint j), one matrix product each (no (K, m, 3, 3)
+    gather of the rotations)."""
+    K = Rw.shape[0]
+    out = np.empty((K, m, 3))
+    for j, at, X in groups:
+        out[:, at] = (X @ Rw[:, j].reshape(3 * K, 3).T).reshape(-1, K, 3).transpose(1, 0, 2) + pos[:, j, None]
+    return out
 
 
 def _rho(d: np.ndarray, sigma: float) -> np.ndarray:
@@ -131,18 +138,36 @@ def _rho(d: np.ndarray, sigma: float) -> np.ndarray:
 
 def _capsule_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Distance (K, Q) from points q (Q, 3) to the nearest of the capsules a, b (K, C, 3), radius (C,),
-    zero inside (matrix products per capsule, no (K, Q, C, 3) temporaries)."""
+    zero inside (every capsule at once, in blocks of hypotheses of about CAPSULE_BLOCK values)."""
+    K, C = a.shape[:2]
     qq = np.einsum("qd,qd->q", q, q)
-    best = np.full((a.shape[0], len(q)), np.inf)
-    for c in range(a.shape[1]):
-        ac, ab = a[:, c], b[:, c] - a[:, c]
-        L = np.maximum(np.einsum("kd,kd->k", ab, ab), 1e-12)[:, None]
-        qa = q @ ac.T
-        q_ab = (q @ ab.T).T - np.einsum("kd,kd->k", ac, ab)[:, None]
-        t = np.clip(q_ab / L, 0.0, 1.0)
-        d2 = qq[None] - 2 * qa.T + np.einsum("kd,kd->k", ac, ac)[:, None] - 2 * t * q_ab + t * t * L
-        np.minimum(best, np.sqrt(np.maximum(d2, 0.0)) - r[c], out=best)
-    return np.maximum(best, 0.0)
+    out = np.empty((K, len(q)))
+    step = max(1, CAPSULE_BLOCK // max(C * len(q), 1))
+    for k in range(0, K, step):
+        out[k:k + step] = _capsule_block(q, qq, a[k:k + step], b[k:k + step], r)
+    return out
+
+
+def _capsule_block(q: np.ndarray, qq: np.ndarray, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """_capsule_distance of capsules a, b (K, C, 3) to points q (Q, 3) with squared norms qq (Q,): (K, Q)."""
+    K, C = a.shape[:2]
+    ab = b - a
+    L = np.maximum(np.einsum("kcd,kcd->kc", ab, ab), 1e-12)[..., None]
+    q_ab = (ab.reshape(-1, 3) @ q.T).reshape(K, C, -1)
+    q_ab -= np.einsum("kcd,kcd->kc", a, ab)[..., None]
+    t = np.clip(q_ab / L, 0.0, 1.0)
+    d2 = qq - 2 * (a.reshape(-1, 3) @ q.T).reshape(K, C, -1)
+    d2 += np.einsum("kcd,kcd->kc", a, a)[..., None]
+    q_ab *= t
+    q_ab *= 2
+    d2 -= q_ab
+    t *= t
+    t *= L
+    d2 += t
+    np.maximum(d2, 0.0, out=d2)
+    np.sqrt(d2, out=d2)
+    d2 -= r[:, None]
+    return np.maximum(d2.min(axis=1), 0.0)
 
 
 class DistanceGrid:
@@ -159,14 +184,18 @@ class DistanceGrid:
         idx = np.floor((points - self.origin) / cell).astype(np.int64)
         occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
         self.far = float(pad)
-        self.grid = (distance_transform_edt(~occupied) * cell).astype(np.float32)
+        grid = (distance_transform_edt(~occupied) * cell).astype(np.float32)
+        # flat, with one layer of `far` cells around it: a cell index clipped to [-1, dims] is looked up directly
+        padded = np.pad(grid.astype(np.float64), 1, constant_values=self.far)
+        self._flat = padded.ravel()
+        self._strides = np.array([padded.shape[1] * padded.shape[2], padded.shape[2], 1], dtype=np.float64)
 
     def distance(self, x: np.ndarray) -> np.ndarray:
         """(...) distances of points x (..., 3); points outside the grid are `far`."""
-        idx = np.floor((x - self.origin) / self.cell).astype(np.int64)
-        inside = np.all((idx >= 0) & (idx < self.dims), axis=-1)
-        idx = np.where(inside[..., None], idx, 0)
-        return np.where(inside, self.grid[idx[..., 0], idx[..., 1], idx[..., 2]], self.far)
+        cell = np.floor((x - self.origin) / self.cell)
+        np.clip(cell, -1, self.dims, out=cell)
+        cell += 1
+        return self._flat[(cell @ self._strides).astype(np.int64)]
 
 
 class _Scorer:
@@ -177,12 +206,24 @@ class _Scorer:
         self.body, self.index, self.grid, self.q, self.s = body, index, grid, q, s
         self.sigma = float(s["sigma_m"])
         self.caps = body.radius > 0
+        self._fixed: tuple = (None, None)
+        self._groups: dict = {}
 
     def forward(self, Rw, pos, moving: np.ndarray, sigma: float) -> np.ndarray:
         """(K,) sum over the body points of the moving parts of rho(distance to the scan), / all points."""
-        sel = moving[self.body.part]
-        x = _place(self.body, Rw, pos, self.body.points[sel], self.body.part[sel])
-        return _rho(self.grid.distance(x), sigma).sum(1) / len(self.body.points)
+        groups, m = self.groups(moving)
+        return _rho(self.grid.distance(_place(Rw, pos, groups, m)), sigma).sum(1) / len(self.body.points)
+
+    def groups(self, moving: np.ndarray) -> tuple[list, int]:
+        """The body points of the parts `moving` (J,) bool as _place's groups, and their number (cached)."""
+        key = moving.tobytes()
+        if key not in self._groups:
+            b = self.body
+            owner = b.part[moving[b.part]]
+            X = b.points[moving[b.part]] - b.joints[owner]
+            self._groups[key] = ([(j, np.flatnonzero(owner == j), X[owner == j]) for j in np.unique(owner)],
+                                 len(owner))
+        return self._groups[key]
 
     def capsule_distance(self, Rw, pos, parts: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(K, Q) distance from q (Q, 3) to the capsules of parts (J,) bool (inf without any)."""
@@ -193,6 +234,16 @@ class _Scorer:
         a = np.einsum("kcab,cb->kca", Rw[:, sel], b.cap_a[sel] - b.joints[sel]) + pos[:, sel]
         e = np.einsum("kcab,cb->kca", Rw[:, sel], b.cap_b[sel] - b.joints[sel]) + pos[:, sel]
         return _capsule_distance(q, a, e, b.radius[sel])
+
+    def fixed_distance(self, Rw: np.ndarray, pos: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+        """(Q,) distance from the coverage points to the capsules of the parts `fixed` (J,) bool of one
+        hypothesis, world rotations Rw (J, 3, 3) and joints pos (J, 3); the last one is kept (the scorings
+        of one limb stage hold the same parts)."""
+        sel = fixed & self.caps
+        key = (sel.tobytes(), Rw[sel].tobytes(), pos[sel].tobytes())
+        if self._fixed[0] != key:
+            self._fixed = (key, self.capsule_distance(Rw[None], pos[None], fixed, self.q)[0])
+        return self._fixed[1]
 
     def coverage(self, d: np.ndarray, sigma: float) -> np.ndarray:
         """(K,) weighted mean over the coverage points of rho(d (K, Q'))."""
@@ -208,7 +259,7 @@ class _Scorer:
         sigma = float(self.s["sigma_coarse_m" if coarse else "sigma_m"])
         Rw, pos = forward_kinematics(self.body, R, trans, moving)
         e = self.forward(Rw, pos, moving, sigma)
-        d_fixed = self.capsule_distance(Rw[:1], pos[:1], fixed, self.q)[0]
+        d_fixed = self.fixed_distance(Rw[0], pos[0], fixed)
         open_q = d_fixed > float(self.s["explained_m"])
         best = np.argsort(e)[: max(1, int(np.ceil(float(self.s["coverage_share"]) * len(e))))]
         d = np.minimum(d_fixed[open_q][None], self.capsule_distance(Rw[best], pos[best], moving, self.q[open_q]))
