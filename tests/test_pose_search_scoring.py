@@ -1,5 +1,6 @@
 """The pose search's batched scoring (toolkit.fit.pose_search) against straightforward versions: capsule
-distances, the distance grid, rigid part placement and the cached coverage of the fixed parts."""
+distances, the distance grid, the body-on-scan term of rigidly moved parts and the kept coverage of the
+fixed parts."""
 
 import numpy as np
 import pytest
@@ -57,19 +58,20 @@ def test_distance_grid_is_near_the_true_distance_and_far_outside():
     assert np.all(grid.distance(outside) == grid.far)
 
 
-def test_place_matches_the_gathered_rotations(body):
-    """Each moving part's points turned by its world rotation and moved to its joint."""
+def test_body_term_matches_the_gathered_rotations(body):
+    """Each moving part's points turned by its world rotation, moved to its joint and scored on the grid."""
     rng = np.random.default_rng(2)
-    sc = ps._Scorer(body, None, None, np.zeros((1, 3)), load_spec("buff")["solver"]["pose_search"])
+    grid = ps.DistanceGrid(rng.normal(size=(500, 3)) * 0.4, 0.02, 0.3)
+    sc = ps._Scorer(body, None, grid, np.zeros((1, 3)), load_spec("buff")["solver"]["pose_search"])
     K, nj = 4, len(body.names)
-    Rw, pos = _random_rotations(rng, (K, nj)), rng.normal(size=(K, nj, 3))
+    Rw, pos = _random_rotations(rng, (K, nj)), rng.normal(size=(K, nj, 3)) * 0.1
     moving = body.subtree(body.names.index("left_shoulder"))
-    groups, m = sc.groups(moving)
     sel = moving[body.part]
     owner = body.part[sel]
-    want = np.einsum("kmab,mb->kma", Rw[:, owner], body.points[sel] - body.joints[owner]) + pos[:, owner]
-    assert m == sel.sum() and 0 < m < len(body.points)
-    assert np.allclose(ps._place(Rw, pos, groups, m), want, atol=1e-12)
+    x = np.einsum("kmab,mb->kma", Rw[:, owner], body.points[sel] - body.joints[owner]) + pos[:, owner]
+    want = ps._rho(grid.distance(x), 0.03).sum(1) / len(body.points)
+    assert 0 < sel.sum() < len(body.points) and np.all(want > 0)
+    assert np.allclose(sc.forward(Rw, pos, moving, 0.03), want, rtol=1e-12, atol=0)
 
 
 def test_fixed_parts_distance_follows_the_hypothesis(body):

@@ -43,12 +43,11 @@ def rodrigues(r: np.ndarray) -> np.ndarray:
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrices (K, 3, 3) of vectors v (K, 3)."""
     v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
-    z = np.zeros(v.shape[0])
-    return np.stack([
-        np.stack([z, -v[:, 2], v[:, 1]], -1),
-        np.stack([v[:, 2], z, -v[:, 0]], -1),
-        np.stack([-v[:, 1], v[:, 0], z], -1),
-    ], 1)
+    out = np.zeros((v.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
 
 
 def pose_feature(R: np.ndarray) -> np.ndarray:
@@ -113,7 +112,7 @@ def pose_body(model: BodyModel, pose: np.ndarray | None = None, trans: np.ndarra
         rest = rest + model.posedirs @ pose_feature(R)
     G = world_transforms(R, joints, model.parents)
     A = skinning_transforms(G, joints, trans)
-    T = np.einsum("nj,jab->nab", model.weights, A)
+    T = (model.weights @ A.reshape(nj, 12)).reshape(-1, 3, 4)
     verts = np.einsum("nab,nb->na", T[:, :, :3], rest) + T[:, :, 3]
     return Posed(vertices=verts, joints=G[:, :3, 3] + trans, R=R, A=A, vertex_transforms=T,
                  rest_vertices=rest, rest_joints=joints)

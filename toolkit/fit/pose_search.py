@@ -120,17 +120,6 @@ def forward_kinematics(body: PartBody, R: np.ndarray, trans: np.ndarray,
     return Rw, pos
 
 
-def _place(Rw: np.ndarray, pos: np.ndarray, groups: list, m: int) -> np.ndarray:
-    """m rest points moved rigidly with their parts: (K, m, 3); groups: per part j (j, the points' positions
-    (M_j,) among the m, their rest offsets (M_j, 3) from joint j), one matrix product each (no (K, m, 3, 3)
-    gather of the rotations)."""
-    K = Rw.shape[0]
-    out = np.empty((K, m, 3))
-    for j, at, X in groups:
-        out[:, at] = (X @ Rw[:, j].reshape(3 * K, 3).T).reshape(-1, K, 3).transpose(1, 0, 2) + pos[:, j, None]
-    return out
-
-
 def _rho(d: np.ndarray, sigma: float) -> np.ndarray:
     d2 = d * d
     return d2 / (d2 + sigma * sigma)
@@ -193,7 +182,8 @@ class DistanceGrid:
     def distance(self, x: np.ndarray) -> np.ndarray:
         """(...) distances of points x (..., 3); points outside the grid are `far`."""
         cell = np.floor((x - self.origin) / self.cell)
-        np.clip(cell, -1, self.dims, out=cell)
+        np.maximum(cell, -1, out=cell)
+        np.minimum(cell, self.dims, out=cell)
         cell += 1
         return self._flat[(cell @ self._strides).astype(np.int64)]
 
@@ -210,19 +200,21 @@ class _Scorer:
         self._groups: dict = {}
 
     def forward(self, Rw, pos, moving: np.ndarray, sigma: float) -> np.ndarray:
-        """(K,) sum over the body points of the moving parts of rho(distance to the scan), / all points."""
-        groups, m = self.groups(moving)
-        return _rho(self.grid.distance(_place(Rw, pos, groups, m)), sigma).sum(1) / len(self.body.points)
+        """(K,) sum over the body points of the moving parts of rho(distance to the scan), / all points:
+        each part's points moved rigidly by one matrix product (no (K, M, 3, 3) gather of the rotations)."""
+        K = Rw.shape[0]
+        e = np.zeros(K)
+        for j, X in self.groups(moving):
+            x = (X @ Rw[:, j].reshape(3 * K, 3).T).reshape(-1, K, 3) + pos[:, j]  # (M_j, K, 3)
+            e += _rho(self.grid.distance(x), sigma).sum(0)
+        return e / len(self.body.points)
 
-    def groups(self, moving: np.ndarray) -> tuple[list, int]:
-        """The body points of the parts `moving` (J,) bool as _place's groups, and their number (cached)."""
+    def groups(self, moving: np.ndarray) -> list:
+        """Per part j of the parts `moving` (J,) bool: (j, its body points' offsets (M_j, 3) from joint j) (cached)."""
         key = moving.tobytes()
         if key not in self._groups:
             b = self.body
-            owner = b.part[moving[b.part]]
-            X = b.points[moving[b.part]] - b.joints[owner]
-            self._groups[key] = ([(j, np.flatnonzero(owner == j), X[owner == j]) for j in np.unique(owner)],
-                                 len(owner))
+            self._groups[key] = [(j, b.points[b.part == j] - b.joints[j]) for j in np.unique(b.part[moving[b.part]])]
         return self._groups[key]
 
     def capsule_distance(self, Rw, pos, parts: np.ndarray, q: np.ndarray) -> np.ndarray:
