@@ -120,8 +120,9 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
         if t_energy > energy_next:
             break
         rel = (energy_next - t_energy) / max(energy_next, 1e-30)
-        log.debug("it %d sigma %.3f with_D %s: energy %.6g -> %.6g (pred %.3g, mu %.1e) %s", it, sigma_of(it),
-                  with_D, energy_next, t_energy, pred, mu, {k: round(v, 5) for k, v in energies(t_terms).items()})
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("it %d sigma %.3f with_D %s: energy %.6g -> %.6g (pred %.3g, mu %.1e) %s", it, sigma_of(it),
+                      with_D, energy_next, t_energy, pred, mu, {k: round(v, 5) for k, v in energies(t_terms).items()})
         state, terms, energy = trial, t_terms, t_energy
         mu = max(mu / 3.0, 1e-5)
         if rel < obj.s["tolerance"] and sigma_of(it + 1) == sigmas[-1]:
