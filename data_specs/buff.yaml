@@ -82,10 +82,11 @@ solver:
     yaw_steps: 12
     pitch_deg: [0, 45, 80]
     drop_m: [0, 0.25, 0.5]
-    tilt_shift_m: 0.25
+    back_m: [0, 0.15, 0.3]
     icp_steps: 6
     icp_reach_m: 0.1
     roots: 4
+    root_refits: 32
     spine_pitch_deg: [-20, 0, 25, 50, 75]
     spine_roll_deg: [-30, 0, 30]
     spine_yaw_deg: [-60, -30, 0, 30, 60]

@@ -118,10 +118,11 @@ keys:
           yaw_steps: {type: int, min: 1, required: true, doc: facing directions tried for the root}
           pitch_deg: {type: list, items: {type: number}, required: true, doc: forward tilts of the root tried}
           drop_m: {type: list, items: {type: number}, required: true, doc: pelvis heights tried, below that of the upright body standing on the scan's floor}
-          tilt_shift_m: {type: number, required: true, doc: a root tilted forward by p starts this many metres x sin(p) behind the scan's median point}
+          back_m: {type: list, items: {type: number}, required: true, doc: "pelvis starts tried this many metres behind the scan's median point, along the facing (a person bending forward or squatting has the pelvis behind it)"}
           icp_steps: {type: int, min: 0, required: true, doc: rigid translation steps of every root hypothesis onto the scan}
           icp_reach_m: {type: number, min: 0, required: true, doc: half the largest correspondence distance of those steps}
           roots: {type: int, min: 1, required: true, doc: distinct root hypotheses searched further}
+          root_refits: {type: int, min: 1, required: true, doc: "root hypotheses (best by the trunk's energy) fitted again on their whole trunk, bent as it fits best, before the distinct `roots` are kept"}
           spine_pitch_deg: {type: list, items: {type: number}, required: true, doc: forward bends of spine1-3 tried (in all)}
           spine_roll_deg: {type: list, items: {type: number}, required: true, doc: sideways bends of spine1-3 tried}
           spine_yaw_deg: {type: list, items: {type: number}, required: true, doc: twists of spine1-3 tried}

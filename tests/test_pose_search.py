@@ -98,24 +98,25 @@ def test_search_keeps_elbows_and_knees_within_limits(model, spec):
             assert lo - 1e-9 <= ps._bend_of(R, limb) <= hi + 1e-9
 
 
-@pytest.fixture(scope="module")
-def family_errors(model, spec):
-    """Each pose family cold-started once (facing a random way, a random shape) from a point cloud of 8000
+def _cold_error(model, spec, family, rng):
+    """One pose of a family (facing a random way, a random shape) cold-started from a point cloud of 8000
     points (no faces, normals estimated from the points): mean ground-truth-to-estimate error in mm."""
     from eval.bench.bm_fit import point_distances
     from toolkit.fit.stages import register_frame
     from toolkit.scan import Scan
     from toolkit.scan.normals import estimate_point_normals
 
-    out = {}
-    for i, family in enumerate(FAMILIES):
-        rng = np.random.default_rng(100 + i)
-        beta = 0.6 * rng.normal(size=model.n_betas)
-        points, V = _cloud(model, family_pose(family, rng, model.rest_joints(beta)), 8000, rng, beta)
-        scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
-        fit = register_frame(scan, model, spec["weights"], spec["solver"])
-        out[family] = 1e3 * float(point_distances(V, fit.vertices, model.f).mean())
-    return out
+    beta = 0.6 * rng.normal(size=model.n_betas)
+    points, V = _cloud(model, family_pose(family, rng, model.rest_joints(beta)), 8000, rng, beta)
+    scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
+    fit = register_frame(scan, model, spec["weights"], spec["solver"])
+    return 1e3 * float(point_distances(V, fit.vertices, model.f).mean())
+
+
+@pytest.fixture(scope="module")
+def family_errors(model, spec):
+    """Each pose family cold-started once: error in mm per family."""
+    return {family: _cold_error(model, spec, family, np.random.default_rng(100 + i)) for i, family in enumerate(FAMILIES)}
 
 
 def test_every_pose_family_cold_starts(family_errors):
@@ -123,3 +124,10 @@ def test_every_pose_family_cold_starts(family_errors):
     errors = np.array(list(family_errors.values()))
     assert np.sum(errors >= 5.0) <= 1, family_errors
     assert np.median(errors) < 2.0, family_errors
+
+
+def test_squats_cold_start(model, spec):
+    """Crouching bodies leaning forward, which the pelvis and lower spine alone fit in many wrong places
+    (the root is found with the whole trunk): every one of six squats cold-started within 5 mm."""
+    errors = [_cold_error(model, spec, "squat", np.random.default_rng(200 + i)) for i in range(6)]
+    assert max(errors) < 5.0, errors

@@ -1,6 +1,6 @@
 """The pose search's batched scoring (toolkit.fit.pose_search) against straightforward versions: capsule
-distances, the distance grid, the body-on-scan term of rigidly moved parts and the kept coverage of the
-fixed parts."""
+distances, the distance grid (distances and nearest points), the body-on-scan term of rigidly moved parts
+and the kept coverage of the fixed parts."""
 
 import numpy as np
 import pytest
@@ -44,7 +44,7 @@ def test_capsule_distance_matches_point_to_segment(monkeypatch):
     assert (got == 0).any() and (got > 0).any()
 
 
-def test_distance_grid_is_near_the_true_distance_and_far_outside():
+def test_distance_grid_is_near_the_true_distance_and_point_and_far_outside():
     rng = np.random.default_rng(1)
     points = rng.uniform(0.0, 0.5, size=(2000, 3))
     cell, pad = 0.02, 0.1
@@ -56,13 +56,16 @@ def test_distance_grid_is_near_the_true_distance_and_far_outside():
     got = grid.distance(inside.reshape(30, 100, 3)).reshape(-1)
     assert np.all(np.abs(got - true) <= np.sqrt(3) * cell + 1e-9)
     assert np.all(grid.distance(outside) == grid.far)
+    near = grid.nearest(inside)
+    assert np.all(np.linalg.norm(near - inside, axis=1) - true <= 2 * np.sqrt(3) * cell + 1e-9)
+    assert np.all(cKDTree(points).query(near)[0] <= np.sqrt(3) * cell)  # a mean of one cell's points
 
 
 def test_body_term_matches_the_gathered_rotations(body):
     """Each moving part's points turned by its world rotation, moved to its joint and scored on the grid."""
     rng = np.random.default_rng(2)
     grid = ps.DistanceGrid(rng.normal(size=(500, 3)) * 0.4, 0.02, 0.3)
-    sc = ps._Scorer(body, None, grid, np.zeros((1, 3)), load_spec("buff")["solver"]["pose_search"])
+    sc = ps._Scorer(body, grid, np.zeros((1, 3)), load_spec("buff")["solver"]["pose_search"])
     K, nj = 4, len(body.names)
     Rw, pos = _random_rotations(rng, (K, nj)), rng.normal(size=(K, nj, 3)) * 0.1
     moving = body.subtree(body.names.index("left_shoulder"))
@@ -78,7 +81,7 @@ def test_fixed_parts_distance_follows_the_hypothesis(body):
     """The kept coverage distance of the fixed parts is that of the hypothesis asked for, not a stale one."""
     rng = np.random.default_rng(3)
     q = rng.normal(size=(30, 3)) * 0.3
-    sc = ps._Scorer(body, None, None, q, load_spec("buff")["solver"]["pose_search"])
+    sc = ps._Scorer(body, None, q, load_spec("buff")["solver"]["pose_search"])
     nj = len(body.names)
     fixed = ~body.subtree(body.names.index("left_shoulder"))
     hyp = [(_random_rotations(rng, (nj,)), rng.normal(size=(nj, 3)) * 0.2) for _ in range(2)]

@@ -10,9 +10,11 @@ weight): a few hundred surface points and one capsule per part. A pose hypothesi
 with rho(d) = d^2 / (d^2 + sigma^2). The search is coarse to fine over the kinematic tree, every stage
 scoring all its candidates in one batched evaluation:
 
-1. root: facing (yaw_steps about the vertical) x forward tilt (pitch_deg) x pelvis height (drop_m),
-   each fitted rigidly onto the scan by ICP on the pelvis and lower spine; the best `roots` distinct
-   ones and their front/back flips go on;
+1. root: facing (yaw_steps about the vertical) x forward tilt (pitch_deg) x pelvis height (drop_m) x
+   pelvis behind the scan's median point (back_m), each fitted rigidly onto the scan by ICP on the
+   pelvis and lower spine and scored with the whole trunk at its best spine bend (pitch x yaw); the
+   best `root_refits` are fitted again on their bent trunk; the best `roots` distinct ones and their
+   front/back flips go on;
 2. spine: a bend of spine1-3 (pitch x roll x yaw grids), then the legs (the limbs on the root); the
    best `roots` hypotheses go on;
 3. each arm (the other limbs); a limb search is the upper bone's direction alone (a Fibonacci sphere
@@ -41,6 +43,7 @@ DIVERSE_DEG = 20.0
 CORE = ("pelvis", "spine1")
 SPINE = ("spine1", "spine2", "spine3")
 CAPSULE_BLOCK = 1 << 16
+TRUNK_POINTS = 64
 
 
 @dataclass
@@ -161,7 +164,8 @@ def _capsule_block(q: np.ndarray, qq: np.ndarray, a: np.ndarray, b: np.ndarray, 
 
 class DistanceGrid:
     """Distance (m) from any point to the nearest scan point, looked up in a voxel grid (Euclidean
-    distance transform of the occupied cells, cell metres; about cell off): build once per scan."""
+    distance transform of the occupied cells, cell metres; about cell off), and the nearest occupied
+    cell's mean scan point (the correspondences of the root stage's rigid fits): build once per scan."""
 
     def __init__(self, points: np.ndarray, cell: float, pad: float):
         from scipy.ndimage import distance_transform_edt
@@ -173,27 +177,44 @@ class DistanceGrid:
         idx = np.floor((points - self.origin) / cell).astype(np.int64)
         occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
         self.far = float(pad)
-        grid = (distance_transform_edt(~occupied) * cell).astype(np.float32)
+        dist, near = distance_transform_edt(~occupied, return_indices=True)
+        grid = (dist * cell).astype(np.float32)
         # flat, with one layer of `far` cells around it: a cell index clipped to [-1, dims] is looked up directly
         padded = np.pad(grid.astype(np.float64), 1, constant_values=self.far)
         self._flat = padded.ravel()
         self._strides = np.array([padded.shape[1] * padded.shape[2], padded.shape[2], 1], dtype=np.float64)
+        # each occupied cell's mean scan point, and per cell the nearest occupied cell (padded like the grid)
+        cells, inv = np.unique(np.ravel_multi_index(idx.T, self.dims), return_inverse=True)
+        count = np.bincount(inv)
+        self.means = np.column_stack([np.bincount(inv, points[:, a]) / count for a in range(3)])
+        lookup = np.zeros(int(np.prod(self.dims)), dtype=np.int32)
+        lookup[cells] = np.arange(len(cells), dtype=np.int32)
+        self._owner = np.pad(lookup[np.ravel_multi_index(tuple(near), self.dims)], 1, mode="edge").ravel()
 
-    def distance(self, x: np.ndarray) -> np.ndarray:
-        """(...) distances of points x (..., 3); points outside the grid are `far`."""
+    def _cells(self, x: np.ndarray) -> np.ndarray:
+        """(...) flat indices into the padded grid of the cells of points x (..., 3)."""
         cell = np.floor((x - self.origin) / self.cell)
         np.maximum(cell, -1, out=cell)
         np.minimum(cell, self.dims, out=cell)
         cell += 1
-        return self._flat[(cell @ self._strides).astype(np.int64)]
+        return (cell @ self._strides).astype(np.int64)
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """(...) distances of points x (..., 3); points outside the grid are `far`."""
+        return self._flat[self._cells(x)]
+
+    def nearest(self, x: np.ndarray) -> np.ndarray:
+        """(..., 3) the mean scan point of the occupied cell nearest to each point x (..., 3)'s cell (outside
+        the grid: its nearest edge cell's)."""
+        return self.means[self._owner[self._cells(x)]]
 
 
 class _Scorer:
-    """Energies of pose hypotheses against one scan: index (PointIndex of the scan), q (Q, 3) coverage
-    points, settings s."""
+    """Energies of pose hypotheses against one scan: its distance grid, q (Q, 3) coverage points,
+    settings s."""
 
-    def __init__(self, body: PartBody, index, grid: DistanceGrid, q: np.ndarray, s: dict):
-        self.body, self.index, self.grid, self.q, self.s = body, index, grid, q, s
+    def __init__(self, body: PartBody, grid: DistanceGrid, q: np.ndarray, s: dict):
+        self.body, self.grid, self.q, self.s = body, grid, q, s
         self.sigma = float(s["sigma_m"])
         self.caps = body.radius > 0
         self._fixed: tuple = (None, None)
@@ -277,52 +298,82 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
 
 def _root_stage(sc: _Scorer, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Root hypotheses: local rotations (R, J, 3, 3) all rest but the root, and translations (R, 3). Every
-    grid start (facing x tilt x pelvis height) is fitted rigidly to the scan by ICP on the core parts."""
+    grid start (facing x tilt x pelvis height x pelvis behind the scan's median point) is fitted rigidly
+    to the scan on the core parts and scored with the trunk at its best spine bend (`_trunk_energy`: the
+    pelvis and lower spine alone fit a bent or crouching trunk in many wrong places); the best
+    `root_refits` are fitted again on their whole bent trunk and scored again."""
     s, body = sc.s, sc.body
     yaw = np.arange(int(s["yaw_steps"])) * 2 * np.pi / int(s["yaw_steps"])
-    pitch = np.deg2rad(np.asarray(s["pitch_deg"], dtype=np.float64))
-    drop = np.asarray(s["drop_m"], dtype=np.float64)
-    Y, P, D = (g.ravel() for g in np.meshgrid(yaw, pitch, drop, indexing="ij"))
+    grids = [np.deg2rad(np.asarray(s["pitch_deg"], dtype=np.float64)), np.asarray(s["drop_m"], dtype=np.float64),
+             np.asarray(s["back_m"], dtype=np.float64)]
+    Y, P, D, B = (g.ravel() for g in np.meshgrid(yaw, *grids, indexing="ij"))
     R0 = rotation_about([0.0, 1.0, 0.0], Y) @ rotation_about([1.0, 0.0, 0.0], P)
     floor = np.percentile(points[:, 1], 1.0)
     centre = np.median(points, axis=0)
     j0 = body.joints[0]
     pelvis = np.column_stack([np.full(len(Y), centre[0]), floor + body.floor_height - D, np.full(len(Y), centre[2])])
-    back = float(s["tilt_shift_m"]) * np.sin(P)  # a person bent forward has the pelvis behind the median point
-    pelvis -= back[:, None] * np.column_stack([np.sin(Y), np.zeros_like(Y), np.cos(Y)])
+    pelvis -= B[:, None] * np.column_stack([np.sin(Y), np.zeros_like(Y), np.cos(Y)])
     core = body.parts(CORE)
-    X = body.points[core[body.part]] - j0
+    X = np.broadcast_to(body.points[core[body.part]] - j0, (len(Y), int(core[body.part].sum()), 3))
+    R0, pelvis = _rigid_fit(sc, R0, pelvis, X)
+    trunk = _trunk_points(body, _spine_bends(s, roll=False))
+    e, bend = _trunk_energy(sc, R0, pelvis, trunk)
+    top = np.argsort(e)[: int(s["root_refits"])]
+    R0, pelvis = _rigid_fit(sc, R0[top], pelvis[top], trunk[bend[top]])
+    e, _ = _trunk_energy(sc, R0, pelvis, trunk)
+    R = np.tile(np.eye(3), (len(top), len(body.names), 1, 1))
+    R[:, 0] = R0
+    trans = pelvis - j0
+    keep = _distinct(e, np.arctan2(R0[:, 0, 2], R0[:, 2, 2]), trans, int(s["roots"]))
+    return R[keep], trans[keep]
+
+
+def _rigid_fit(sc: _Scorer, R0: np.ndarray, pelvis: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roots R0 (K, 3, 3) with the pelvis joint at pelvis (K, 3) moved rigidly onto the scan by icp_steps ICP
+    steps of their points X (K, M, 3) (root frame, from the pelvis joint; correspondences: the distance grid's
+    nearest cell, within a reach halving from 2 icp_reach_m): the moved roots and pelvis positions."""
+    s = sc.s
     reach = 2 * float(s["icp_reach_m"]) * 0.5 ** np.linspace(0, 1, max(int(s["icp_steps"]), 1))
     for r in reach[: int(s["icp_steps"])]:
-        x = np.einsum("kab,mb->kma", R0, X) + pelvis[:, None]
-        d, idx = sc.index.nearest(x.reshape(-1, 3))
-        y = sc.index.points[idx].reshape(x.shape)
-        w = (d.reshape(x.shape[:2]) < r).astype(np.float64)[..., None]
+        x = np.einsum("kab,kmb->kma", R0, X) + pelvis[:, None]
+        y = sc.grid.nearest(x)
+        w = (np.linalg.norm(y - x, axis=-1) < r).astype(np.float64)[..., None]
         n = np.maximum(w.sum(1), 1.0)
         cx, cy = (w * x).sum(1) / n, (w * y).sum(1) / n
         H = np.einsum("kma,kmb->kba", w * (x - cx[:, None]), y - cy[:, None])
         U, _, Vt = np.linalg.svd(H)
-        fix = np.ones((len(Y), 3))
+        fix = np.ones((len(R0), 3))
         fix[:, 2] = np.sign(np.linalg.det(U @ Vt))
         Rd = np.einsum("kab,kb,kbc->kac", U, fix, Vt)
         R0 = Rd @ R0
         pelvis = np.einsum("kab,kb->ka", Rd, pelvis - cx) + cy
-    K, nj = len(Y), len(body.names)
-    R = np.tile(np.eye(3), (K, nj, 1, 1))
-    R[:, 0] = R0
-    trans = pelvis - j0
-    Rw, pos = forward_kinematics(body, R, trans)
-    e = sc.forward(Rw, pos, core, sc.sigma)
-    facing = np.arctan2(R0[:, 0, 2], R0[:, 2, 2])
-    keep = _distinct(e, facing, trans, int(s["roots"]))
-    return R[keep], trans[keep]
+    return R0, pelvis
+
+
+def _trunk_points(body: PartBody, bends: np.ndarray) -> np.ndarray:
+    """Points (S, M, 3) of the pelvis and the spine parts (about TRUNK_POINTS of them) for each spine bend
+    (S, 3, 3) (`_spine_bends`), in the root's frame from the pelvis joint."""
+    R = _bent(body, np.tile(np.eye(3), (len(body.names), 1, 1)), bends)
+    Rw, pos = forward_kinematics(body, R, np.repeat(-body.joints[:1], len(bends), axis=0))
+    sel = np.flatnonzero((_spine_parts(body) | body.parts(CORE[:1]))[body.part])
+    sel = sel[:: max(1, len(sel) // TRUNK_POINTS)]
+    part = body.part[sel]
+    return np.einsum("smab,mb->sma", Rw[:, part], body.points[sel] - body.joints[part]) + pos[:, part]
+
+
+def _trunk_energy(sc: _Scorer, R0: np.ndarray, pelvis: np.ndarray, trunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body-on-scan energy (K,) (coarse scale, per trunk point) of roots R0 (K, 3, 3) with the pelvis joint at
+    pelvis (K, 3), the trunk trunk (S, M, 3) (`_trunk_points`) at its best bend, and that bend (K,)."""
+    x = np.einsum("kab,smb->ksma", R0, trunk) + pelvis[:, None, None]
+    e = _rho(sc.grid.distance(x), float(sc.s["sigma_coarse_m"])).mean(-1)
+    return e.min(1), e.argmin(1)
 
 
 def _distinct(e: np.ndarray, yaw: np.ndarray, trans: np.ndarray, n: int) -> np.ndarray:
-    """Indices of the n lowest energies e (K,) among hypotheses at least 45 degrees of yaw or 0.1 m apart."""
+    """Indices of the n lowest energies e (K,) among hypotheses at least 30 degrees of yaw or 0.1 m apart."""
     out = []
     for k in np.argsort(e):
-        close = [abs(np.angle(np.exp(1j * (yaw[k] - yaw[i])))) < np.pi / 4 and
+        close = [abs(np.angle(np.exp(1j * (yaw[k] - yaw[i])))) < np.pi / 6 and
                  np.linalg.norm(trans[k] - trans[i]) < 0.1 for i in out]
         if not any(close):
             out.append(k)
@@ -331,24 +382,47 @@ def _distinct(e: np.ndarray, yaw: np.ndarray, trans: np.ndarray, n: int) -> np.n
     return np.array(out)
 
 
-def _spine_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray) -> np.ndarray:
-    """The best spine bend of one hypothesis R (J, 3, 3), trans (3,): its local rotations (J, 3, 3)."""
-    s, body = sc.s, sc.body
+def _spine_bends(s: dict, roll: bool = True) -> np.ndarray:
+    """Local rotations (S, 3, 3) of each of spine1-3 for the spine grid's bends (pitch x roll x yaw, a
+    third of the bend each; roll False: pitch x yaw only)."""
     grids = [np.deg2rad(np.asarray(s[k], dtype=np.float64)) for k in ("spine_pitch_deg", "spine_roll_deg", "spine_yaw_deg")]
+    if not roll:
+        grids[1] = np.zeros(1)
     P, Ro, Yw = (g.ravel() for g in np.meshgrid(*grids, indexing="ij"))
     bend = (Rotation.from_rotvec(np.column_stack([np.zeros_like(Yw), Yw, np.zeros_like(Yw)]))
             * Rotation.from_rotvec(np.column_stack([P, np.zeros_like(P), -Ro])))
-    third = Rotation.from_rotvec(bend.as_rotvec() / 3).as_matrix()
-    cand = np.repeat(R[None], len(P), axis=0)
+    return Rotation.from_rotvec(bend.as_rotvec() / 3).as_matrix()
+
+
+def _bent(body: PartBody, R: np.ndarray, bends: np.ndarray) -> np.ndarray:
+    """Local rotations (S, J, 3, 3): R (J, 3, 3) with each of spine1-3 rotated by each of bends (S, 3, 3)."""
+    cand = np.repeat(R[None], len(bends), axis=0)
     for name in SPINE:
         if name in body.names:
-            cand[:, body.names.index(name)] = third
+            cand[:, body.names.index(name)] = bends
+    return cand
+
+
+def _limb_parts(body: PartBody) -> np.ndarray:
+    """(J,) bool: the joints of every limb (a limb's root and its descendants)."""
     limbs = np.zeros(len(body.names), dtype=bool)
     for _, _, limb in body.limbs:
         limbs |= body.subtree(limb.root)
-    spine = body.subtree(body.names.index(SPINE[0])) & ~limbs
-    e = sc.stage(cand, np.repeat(trans[None], len(P), 0), spine,
-                 ~spine & ~limbs & ~body.subtree(body.names.index(SPINE[0])), coarse=True)
+    return limbs
+
+
+def _spine_parts(body: PartBody) -> np.ndarray:
+    """(J,) bool: spine1 and the joints above it that are not in a limb (the spine stage's moving parts)."""
+    return body.subtree(body.names.index(SPINE[0])) & ~_limb_parts(body)
+
+
+def _spine_stage(sc: _Scorer, R: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """The best spine bend of one hypothesis R (J, 3, 3), trans (3,): its local rotations (J, 3, 3)."""
+    body = sc.body
+    third = _spine_bends(sc.s)
+    cand = _bent(body, R, third)
+    e = sc.stage(cand, np.repeat(trans[None], len(third), 0), _spine_parts(body),
+                 ~_limb_parts(body) & ~body.subtree(body.names.index(SPINE[0])), coarse=True)
     return cand[int(np.argmin(e))]
 
 
@@ -463,19 +537,16 @@ def _search_parts(sc: _Scorer, R: np.ndarray, trans: np.ndarray, limbs: list, sp
     return R
 
 
-def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, index=None,
+def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict,
            also: list[BodyState] = ()) -> list[BodyState]:
     """Cold-start candidates for scan points (P, 3) (metres, Y up, outliers removed), the model with
     shape beta (B,), settings s (the spec's `solver.pose_search`): the `candidates` best BodyStates
     (pose (J, 3), trans (3,), beta, D = 0) and the states `also` (other first guesses, scored the
-    same way), lowest energy first. index: a PointIndex of the points."""
-    from toolkit.geometry import PointIndex
-
-    index = PointIndex(points) if index is None else index
+    same way), lowest energy first."""
     rng = np.random.default_rng(0)
     q = points[rng.choice(len(points), min(len(points), int(s["scan_points"])), replace=False)]
     body = part_body(model, beta, s)
-    sc = _Scorer(body, index, DistanceGrid(points, float(s["grid_cell_m"]), 0.3), q, s)
+    sc = _Scorer(body, DistanceGrid(points, float(s["grid_cell_m"]), 0.3), q, s)
     roots, trans = _root_stage(sc, points)
     flips = roots.copy()
     flips[:, 0] = rotation_about([0.0, 1.0, 0.0], np.full(len(roots), np.pi)) @ roots[:, 0]
