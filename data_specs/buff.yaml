@@ -30,7 +30,11 @@ weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 # from): there, the paper's weight for scans that are all cloth (INRIA, l_fit = 1). With l_fit = 3 the
 # uniform pull draws the body into loose trousers (README, "Measured": 5.20 instead of 4.15 mm).
 all_cloth_weights: {fit: 1}
-refine: {skin_factor: 10}
+# E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
+# solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit
+# 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41; weight 1 was better out of model, worse in model
+# (README, "Measured")
+refine: {skin_factor: 10, detail: 0.5}
 solver:
   length_unit_m: 0.05
   sigma_m: [0.1, 0.05, 0.03]
@@ -38,6 +42,8 @@ solver:
   fit_sigma_m: 0.005
   skin_reverse: 1.0
   max_vertex_dist_m: 0.1
+  # E_detail leaves out the band within 8 cm of skin (cuffs, collars, waistbands: the gap changes fast there)
+  detail_skin_m: 0.08
   normal_min_dot: 0.3
   max_skin_points: 20000
   proxy_vertices: 2000

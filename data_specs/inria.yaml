@@ -17,8 +17,9 @@ actions: [walk, spin, knee]
 # joints: the given landmarks (init_joints.npz) initialise every frame's pose and a landmark term holds
 # it (weighted like E_outside; without it the cloth terms alone let the legs wander into a skirt).
 weights: {skin: 100, outside: 100, fit: 1, cpl: 1, prior: 0.1, joints: 100}
-# the registration had no skin to align head, hands and feet by: the refinement moves the pose as well
-refine: {skin_factor: 10, free_pose: true}
+# the registration had no skin to align head, hands and feet by: the refinement moves the pose as well;
+# BUFF's E_detail is left out (not measured on wide clothing, where the cloth's shape is not the body's)
+refine: {skin_factor: 10, free_pose: true, detail: 0}
 # legs under a skirt or wide trousers: the landmarks give the joints' positions, not the twist of thigh and
 # shin about their axes; near-hinge knees and ankles (flexion about x free, the other axes held) let the
 # hip-knee-ankle plane and the foot fix it (synthetic wide_walk and wide_spin: leg markers 31 -> 23 and

@@ -66,6 +66,7 @@ keys:
     doc: per-frame detail refinement
     keys:
       skin_factor: {type: number, min: 0, required: true, doc: l_skin multiplier}
+      detail: {type: number, min: 0, default: 0, doc: "l_detail, the weight of E_detail (toolkit.fit.detail) in the refinement (the only stage with it): body vertices under cloth pulled along their normals by the short-scale part of their gap to the cloth (the gap less its smooth part over solver.detail_smooth_m), so the body takes the cloth's shape at short scales; 0 = off"}
       free_pose: {type: bool, default: false, doc: the refinement also moves pose and translation from the registration's (untextured scans, whose registration had no skin to align to)}
   solver:
     type: dict
@@ -81,6 +82,9 @@ keys:
       normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
       cloth_normal_min_dot: {type: number, nullable: true, default: null, doc: "body vertices whose normal and their nearest cloth point's have a smaller dot product get no E_outside or E_fit (the inside of a skirt faces the legs: it is not cloth over them); null = no such test"}
       max_vertex_dist_m: {type: number, min: 0, required: true, doc: body vertices farther than this from the scan get no cloth term}
+      detail_smooth_m: {type: number, min: 0, default: 0.05, doc: "E_detail: the scale over which the gap between body and cloth may change freely; the cloth's shape at shorter scales goes onto the body"}
+      detail_skin_m: {type: number, min: 0, default: 0, doc: "E_detail acts on body vertices under cloth at least this far from skin (geodesically on the body): nearer, at a collar, cuff or waistband, the gap to the cloth changes fast and E_fit holds the body"}
+      detail_neighbours: {type: int, min: 2, default: 16, doc: "E_detail: a vertex's gap to the cloth is the median over this many nearest scan points of their distance along its normal"}
       max_skin_points: {type: int, min: 1, required: true, doc: skin scan points used by E_skin (random subset)}
       proxy_vertices: {type: int, min: 1, required: true, doc: model vertices used by the globals stage (joint regressor support included)}
       globals_skin_points: {type: int, min: 1, required: true, doc: skin points used by the globals stage}

@@ -151,7 +151,7 @@ def test_fit_weight_floor_holds_tight_cloth_far_from_skin(model):
     """E_fit's weight is exp(-d_geo / tau) from the skin, at least the part's floor: with skin on the head
     only, the feet get the floor, other parts far from the head stay near 0, and unknown parts are refused."""
     from toolkit.body.parts import semantic_groups
-    from toolkit.fit.objective import cloth_weights, objective
+    from toolkit.fit.objective import cloth_weights, objective, skin_distance
 
     frame = synthetic_frame(model, np.random.default_rng(4), 3000, yaw=0.0, pose_scale=0.0)
     some_skin = np.arange(frame.scan.n_points) % 2 == 0
@@ -161,7 +161,7 @@ def test_fit_weight_floor_holds_tight_cloth_far_from_skin(model):
     def weights(floor):
         obj = objective(frame.scan, model, some_skin, W, dict(S, fit_weight_floor=floor), hold_pose=True,
                         hold_beta=True)
-        return cloth_weights(obj, head)
+        return cloth_weights(obj, skin_distance(obj, head))
 
     plain, floored = weights({}), weights({"feet": 0.5})
     assert plain[feet].max() < 0.01 and plain[head].min() > 0.99

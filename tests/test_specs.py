@@ -34,7 +34,7 @@ def test_inria_overrides_and_inherits():
     assert spec["colour"] is False
     assert spec["weights"]["skin"] == 100 and spec["weights"]["fit"] == 1 and spec["weights"]["outside"] == 100
     assert spec["eval"]["correspondence_sets"] == 10 and spec["eval"]["paper"] == {}
-    assert spec["refine"] == dict(load_spec("buff")["refine"], free_pose=True)
+    assert spec["refine"] == dict(load_spec("buff")["refine"], free_pose=True, detail=0)
     synth = load_spec("synthetic_inria")
     assert synth["synthetic"] is True and synth["weights"] == spec["weights"] and synth["subjects"] == {}
 

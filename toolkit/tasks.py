@@ -308,13 +308,15 @@ def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mod
 def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
                   use_fusion: bool, force: bool) -> list[dict]:
     """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
-    shape without fusion) and theta_k, with the labels and l_skin x refine factor; with the spec's
-    `refine.free_pose` the pose moves too, held by the given landmarks (init_joints.npz) if any.
+    shape without fusion) and theta_k, with the labels, l_skin x refine factor and E_detail of weight
+    refine.detail; with the spec's `refine.free_pose` the pose moves too, held by the given landmarks
+    (init_joints.npz) if any.
     Also writes T_Fu posed in each frame (in the refined pose with free_pose)."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
     weights = stage_weights(spec, all_cloth)
     weights["skin"] *= spec["refine"]["skin_factor"]
+    weights["detail"] = spec["refine"]["detail"]
     fu = FrameFit.load(layout.fusion_mesh) if use_fusion else None
     free_pose = bool(spec["refine"]["free_pose"])
     joints = sequence_landmarks(seq, spec) if free_pose else None

@@ -1,12 +1,16 @@
 """The single-frame objective (paper Sec. 4.1, supplementary 1.2), each term assembled next to its weighting.
 
-    E(theta, beta, T_Est) = l_skin E_skin + l_outside E_outside + l_fit E_fit + l_cpl E_cpl + l_prior E_prior
+    E(theta, beta, T_Est) = l_skin E_skin + l_outside E_outside + l_fit E_fit + l_detail E_detail + l_cpl E_cpl
+                            + l_prior E_prior
 
 - E_skin: skin-labelled scan points to the body surface, Geman-McClure robust, normal-gated;
   in the globals stage also body vertices to the skin points (the reverse term, a convergence aid).
 - E_outside: body vertices outside the cloth-labelled scan pushed back inside.
 - E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
+- E_detail (in the refinement, l_detail = refine.detail; toolkit.fit.detail): the same vertices pulled along their normals by the
+  short-scale part of their gap to the cloth, so the body takes the cloth's shape at scales shorter than
+  solver.detail_smooth_m (a belly under a shirt), not its distance.
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
   stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`).
 - E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I), and the joint limits of
@@ -30,10 +34,11 @@ from toolkit.body.model import BodyModel
 from toolkit.body.parts import semantic_groups
 from toolkit.errors import UnderclothError
 from toolkit.fit import terms as T
+from toolkit.fit.detail import detail_term
 from toolkit.geometry import GeodesicField, PointIndex, mesh_edges, vertex_normals
 from toolkit.scan import Scan
 
-TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "cpl", "pose_prior", "shape_prior", "joint_limits", "joints")
+TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "detail", "cpl", "pose_prior", "shape_prior", "joint_limits", "joints")
 
 
 @dataclass
@@ -116,6 +121,7 @@ def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, 
     the scan's PointIndex (built when None), given joints (J, 3) (NaN = unknown) for a landmark term in
     every globals evaluation when weights["joints"] > 0."""
     s, w = settings, dict(weights)
+    w.setdefault("detail", 0.0)  # E_detail's weight is the refinement's (refine.detail); other fits have none
     unit = float(s["length_unit_m"])
     skin_idx = np.flatnonzero(is_skin)
     np.random.default_rng(seed).shuffle(skin_idx)
@@ -152,14 +158,21 @@ def geodesic(model: BodyModel) -> GeodesicField:
     return model._cache["fit_geodesic"]
 
 
-def cloth_weights(obj: Objective, skin_full: np.ndarray) -> np.ndarray:
-    """(N,) E_fit weights exp(-d_geo / tau) from the body vertices skin_full (N,) bool whose nearest scan point
-    is skin (uniform without skin), at least the part's solver.fit_weight_floor: there cloth far from any
+def skin_distance(obj: Objective, skin_full: np.ndarray) -> np.ndarray:
+    """(N,) the geodesic distance (m) on the body from the vertices skin_full (N,) bool whose nearest scan point
+    is skin; inf everywhere when the scan has no skin or no vertex is near it."""
+    if not obj.any_skin or not skin_full.any():
+        return np.full(obj.model.n_vertices, np.inf)
+    return obj.geodesic.distance(skin_full)
+
+
+def cloth_weights(obj: Objective, d_geo: np.ndarray) -> np.ndarray:
+    """(N,) E_fit weights exp(-d_geo / tau) from the geodesic distances d_geo (N,) to skin (`skin_distance`;
+    uniform without skin in the scan), at least the part's solver.fit_weight_floor: there cloth far from any
     skin holds the body too (the feet in socks), E_fit's robust cost (fit_sigma_m) keeping loose cloth from
     pulling much."""
     if not obj.any_skin:
         return np.ones(obj.model.n_vertices)
-    d_geo = obj.geodesic.distance(skin_full)
     w = np.where(np.isfinite(d_geo), np.exp(-d_geo / obj.s["tau_m"]), 0.0)
     return np.maximum(w, fit_weight_floor(obj.model, obj.s))
 
@@ -250,16 +263,17 @@ def free_mask(model: BodyModel, hold_pose: bool, hold_beta: bool) -> np.ndarray:
 
 def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np.ndarray | None,
                body_normals: np.ndarray | None = None) -> list[T.TermLin]:
-    """The body-vertex terms (E_skin's reverse part, E_outside, E_fit with its geodesic weights) for the posed
-    vertices of `body`, which are the model's vertices vertex_ids (M,) (None = all), with posed unit
-    normals body_normals (M, 3) (computed on the full mesh when the cloth terms' normal test
-    solver.cloth_normal_min_dot needs them and none are given)."""
+    """The body-vertex terms (E_skin's reverse part, E_outside, E_fit with its geodesic weights, and on the full
+    body E_detail) for the posed vertices of `body`, which are the model's vertices vertex_ids (M,) (None =
+    all), with posed unit normals body_normals (M, 3) (computed on the full mesh when the cloth terms'
+    normal test solver.cloth_normal_min_dot or E_detail needs them and none are given)."""
     w, s, unit = obj.w, obj.s, obj.unit
     reverse = reverse and obj.any_skin and w["skin"] > 0 and s["skin_reverse"] > 0
     cloth_on = obj.any_cloth and (w["outside"] > 0 or w["fit"] > 0)
-    if not (reverse or cloth_on):
+    detail_on = obj.any_cloth and w["detail"] > 0 and vertex_ids is None
+    if not (reverse or cloth_on or detail_on):
         return []
-    if cloth_on and s["cloth_normal_min_dot"] is not None and body_normals is None:
+    if ((cloth_on and s["cloth_normal_min_dot"] is not None) or detail_on) and body_normals is None:
         body_normals = vertex_normals(body.vertices, obj.model.f)
     dist, idx = obj.index.nearest(body.vertices)
     near = dist < s["max_vertex_dist_m"]
@@ -269,16 +283,23 @@ def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np
     if reverse:
         out.append(T.skin_reverse_term(body, np.flatnonzero(skin_v), targets, normals,
                                        w["skin"] * s["skin_reverse"], sigma, unit, body_normals, s["normal_min_dot"]))
-    if cloth_on:
-        if vertex_ids is None:
-            fit_w = cloth_weights(obj, skin_v)
-        else:
+    if cloth_on or detail_on:
+        full = skin_v
+        if vertex_ids is not None:
             full = np.zeros(obj.model.n_vertices, dtype=bool)
             full[vertex_ids[skin_v]] = True
-            fit_w = cloth_weights(obj, full)[vertex_ids]
+        d_geo = skin_distance(obj, full)
+    if cloth_on:
+        fit_w = cloth_weights(obj, d_geo)
+        fit_w = fit_w if vertex_ids is None else fit_w[vertex_ids]
         out.extend(T.cloth_terms(body, targets, normals, near & ~obj.scan_is_skin[idx], fit_w,
                                  w["outside"], w["fit"], unit, s["fit_sigma_m"], body_normals,
                                  s["cloth_normal_min_dot"]))
+    if detail_on:
+        under = near & ~obj.scan_is_skin[idx] & (d_geo > s["detail_skin_m"])
+        if s["cloth_normal_min_dot"] is not None:
+            under &= np.einsum("ic,ic->i", body_normals, normals) > s["cloth_normal_min_dot"]
+        out.append(detail_term(obj, body, under, body_normals))
     return out
 
 

@@ -1,0 +1,88 @@
+"""E_detail (toolkit.fit.detail): the gap along the normals, its smooth part, and a belly under cloth that the
+refinement recovers with the term and misses without it."""
+import numpy as np
+import pytest
+
+from eval.bench.bm_fit import cloth_thickness, point_distances, sample_surface
+from toolkit.body.model import MODELS_DIR, load_model
+from toolkit.fit.detail import normal_gaps, smooth_part
+from toolkit.fit.frame import FrameFit
+from toolkit.fit.stages import refine_frame
+from toolkit.geometry import PointIndex, face_normals, vertex_normals
+from toolkit.scan import Scan
+from toolkit.specs import load_spec
+
+pytestmark = pytest.mark.skipif(not (MODELS_DIR / "test.npz").exists(), reason="shipped test model not built")
+
+BUFF = load_spec("buff")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("test")
+
+
+def test_normal_gaps_measure_the_distance_along_the_normal():
+    rng = np.random.default_rng(0)
+    plane = np.column_stack([rng.uniform(-1, 1, 4000), rng.uniform(-1, 1, 4000), np.full(4000, 0.02)])
+    plane[:20, 2] = 0.5  # a few stray points do not move the median
+    vertices = np.column_stack([rng.uniform(-0.5, 0.5, (50, 2)), rng.uniform(-0.01, 0.01, 50)])
+    up = np.tile([0.0, 0.0, 1.0], (50, 1))
+    index, point_up = PointIndex(plane), np.tile([0.0, 0.0, 1.0], (4000, 1))
+    gaps, ok = normal_gaps(index, point_up, vertices, up, 16, 0.3)
+    assert ok.all() and np.allclose(gaps, 0.02 - vertices[:, 2], atol=1e-6)
+    # points facing the other way are not measured (a sole over the floor sees the foot's sides)
+    gaps, ok = normal_gaps(index, point_up, vertices, -up, 16, 0.3)
+    assert not ok.any() and np.all(gaps == 0)
+    gaps, ok = normal_gaps(index, -point_up, vertices, -up, 16, 0.3)
+    assert ok.all() and np.allclose(gaps, vertices[:, 2] - 0.02, atol=1e-6)
+
+
+def test_smooth_part_keeps_slow_changes_and_leaves_out_bumps(model):
+    y = model.v_template[:, 1]
+    known = np.arange(model.n_vertices) % 3 != 0
+    const = smooth_part(model, np.full(model.n_vertices, 0.02), known, 0.2)
+    assert np.allclose(const, 0.02, atol=1e-6)  # a constant gap is all smooth, also where not known
+    slope = 0.01 * (y - y.mean()) / np.ptp(y)
+    bump = np.zeros(model.n_vertices)
+    centre = np.argmax(model.v_template[:, 2] * (np.abs(y - np.median(y)) < 0.1))
+    bump[centre] = 0.01
+    s = smooth_part(model, slope + bump, np.ones(model.n_vertices, bool), 0.2)
+    assert abs((slope + bump - s)[centre]) > 0.7 * 0.01  # the bump is detail
+    assert np.abs(slope + bump - s)[np.arange(model.n_vertices) != centre].max() < 0.3 * 0.01
+
+
+def test_detail_term_carries_a_belly_through_the_cloth(model):
+    """A body with a 15 mm belly the shape space cannot express, under cloth 3-20 mm thick whose belly
+    is 15 cm from any skin: refined from the shape space's body without E_detail the body keeps its flat
+    front; with it the belly shows through the cloth and is recovered, the body as a whole about as near the
+    truth (the fast change of this cloth's thickness near skin comes through a little)."""
+    rng = np.random.default_rng(1)
+    beta = 0.5 * rng.normal(size=model.n_betas)
+    rest = model.rest_shape(beta)
+    n = vertex_normals(rest, model.f)
+    pelvis, spine = model.rest_joints(beta)[[0, model.joint_names.index("spine2")]]
+    y = 0.5 * (pelvis[1] + spine[1])
+    front = (np.abs(rest[:, 0] - pelvis[0]) < 0.05) & (np.abs(rest[:, 1] - y) < 0.05)
+    centre = np.array([pelvis[0], y, rest[front, 2].max()])
+    blob = 0.015 * np.exp(-np.sum((rest - centre) ** 2, axis=1) / (2 * 0.08**2))
+    D = (n * blob[:, None]).reshape(-1)
+    S = model.shapedirs.reshape(-1, model.n_betas)
+    body = rest + (D - S @ np.linalg.lstsq(S, D, rcond=None)[0]).reshape(-1, 3)
+    vlabel, thick = cloth_thickness(model)
+    outer = body + vertex_normals(body, model.f) * thick[:, None]
+    pts, face, bary = sample_surface(outer, model.f, 8000, rng)
+    labels = vlabel[model.f[face]][np.arange(len(pts)), np.argmax(bary, axis=1)]
+    scan = Scan(points=pts, faces=None, normals=face_normals(outer, model.f)[face])
+    start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=rest, vertices=rest,
+                     faces=model.f)
+    belly = (blob > 0.5 * blob.max()) & (vlabel > 0)
+    errors = {}
+    for weight in (0.0, 1.0):
+        fit = refine_frame(scan, model, labels, {**BUFF["weights"], "detail": weight},
+                           dict(BUFF["solver"], detail_smooth_m=0.15), start, rest, beta)
+        d = np.linalg.norm(fit.vertices - body, axis=1)
+        errors[weight] = (d[belly].mean(), point_distances(body, fit.vertices, model.f).mean())
+        assert (fit.energies["detail"] > 0) == (weight > 0)
+    assert errors[1.0][0] < 0.3 * errors[0.0][0], errors
+    assert errors[1.0][1] < 1.1 * errors[0.0][1], errors

@@ -1,0 +1,89 @@
+"""E_detail: the cloth's short-scale shape carried onto the body under it.
+
+Far from skin E_fit hardly holds the body (cloth 15-25 mm away is beyond its robust scale), so under a
+shirt or trousers the body keeps the shape the model's coefficients give it. The cloth still shows the
+body's shape at scales shorter than those over which its gap to the body changes: a belly, a chest, a
+buttock or a thigh muscle shows through. E_detail takes that part and no more:
+
+- per body vertex i whose nearest scan point is cloth (the vertices E_fit and E_outside act on) farther than
+  solver.detail_skin_m from skin along the body (near a collar, cuff or waistband the gap changes fast and
+  E_fit holds the body), the gap g_i: the median over those of its k nearest scan points
+  (solver.detail_neighbours) that face its way (solver.normal_min_dot) of their signed distance along the
+  vertex's normal;
+- the gap's smooth part s (N,): min_s sum_i c_i (s_i - g_i)^2 + lam sum_edges (s_i - s_j)^2, c_i = 1 on
+  those vertices and 0 elsewhere, lam = (solver.detail_smooth_m / the median edge length)^2;
+- each of them is pulled along its normal by g_i - s_i, l_detail / N (g_i - s_i)^2 (l_detail =
+  refine.detail: the refinement's term, fitted to each frame's scan; a fixed target per
+  evaluation and recomputed every iteration, like the correspondences), so the body's shape follows the
+  cloth's at scales shorter than detail_smooth_m while the gap's mean and slow changes stay free: a loose
+  shirt does not pull the body out (a floor under E_fit's weight did).
+
+On the fusion scan (a few frames unposed into one cloud) the same term made the fusion mesh better but
+the refinement from it worse than with the term in the refinement alone (README, "Measured").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from toolkit.body.model import BodyModel
+from toolkit.fit import terms as T
+from toolkit.fit.solver import ScalarFactor
+from toolkit.geometry import PointIndex, mesh_edges
+
+
+def graph_laplacian(model: BodyModel) -> tuple[sp.csr_matrix, float]:
+    """The model mesh's graph Laplacian (N, N) (unit edge weights) and its median rest edge length (m), cached."""
+    if "detail_laplacian" not in model._cache:
+        e = mesh_edges(model.f)
+        n = model.n_vertices
+        A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        A = (A + A.T).tocsr()
+        L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+        length = float(np.median(np.linalg.norm(model.v_template[e[:, 0]] - model.v_template[e[:, 1]], axis=1)))
+        model._cache["detail_laplacian"] = (L, length)
+    return model._cache["detail_laplacian"]
+
+
+def normal_gaps(index: PointIndex, point_normals: np.ndarray, vertices: np.ndarray, normals: np.ndarray, k: int,
+                min_dot: float) -> tuple[np.ndarray, np.ndarray]:
+    """The gaps of vertices (M, 3) with unit normals (M, 3) to indexed points with normals point_normals (P, 3):
+    (M,) the median signed distance along the normal (positive: outside) of those of each vertex's k
+    nearest points that face its way (normal dot product > min_dot), and (M,) bool whether at least half
+    of them do (else the gap is not measured: a foot's sole over the floor, whose nearest points are the
+    foot's sides)."""
+    _, nb = index.nearest(vertices, k=max(k, 2))
+    along = np.einsum("mkc,mc->mk", index.points[nb] - vertices[:, None], normals)
+    facing = np.einsum("mkc,mc->mk", point_normals[nb], normals) > min_dot
+    ok = 2 * facing.sum(axis=1) >= nb.shape[1]
+    gaps = np.zeros(len(vertices))
+    gaps[ok] = np.nanmedian(np.where(facing, along, np.nan)[ok], axis=1)
+    return gaps, ok
+
+
+def smooth_part(model: BodyModel, values: np.ndarray, known: np.ndarray, smooth_m: float) -> np.ndarray:
+    """(N,) the smooth field s minimising sum_known (s - values)^2 + lam |grad s|^2 on the model's mesh graph
+    (lam = (smooth_m / median edge)^2) from values (N,) given where known (N,) bool; harmonic elsewhere."""
+    L, edge = graph_laplacian(model)
+    c = known.astype(np.float64)
+    M = sp.diags(c + 1e-9) + (smooth_m / edge) ** 2 * L
+    return ScalarFactor(M).solve(np.where(known, values, 0.0))
+
+
+def detail_term(obj, body, under_cloth: np.ndarray, body_normals: np.ndarray) -> T.TermLin:
+    """E_detail (module docstring) on the posed full body (body.vertices (N, 3), unit normals body_normals
+    (N, 3)) for the vertices under_cloth (N,) bool, l_detail = the objective's weights["detail"] over N."""
+    s, n = obj.s, obj.model.n_vertices
+    gap, ok = np.zeros(n), under_cloth.copy()
+    idx = np.flatnonzero(under_cloth)
+    if len(idx):
+        gap[idx], ok[idx] = normal_gaps(obj.index, obj.scan_normals, body.vertices[idx], body_normals[idx],
+                                        int(s["detail_neighbours"]), float(s["normal_min_dot"]))
+        gap -= smooth_part(obj.model, gap, ok, float(s["detail_smooth_m"]))
+    idx = np.flatnonzero(ok)
+    v, normals, delta = body.vertices[idx], body_normals[idx], gap[idx]
+    ww = obj.w["detail"] / n
+    return T.vertex_plane_residuals(body, "detail", idx, v + normals * delta[:, None], normals,
+                                    np.full(len(idx), np.sqrt(ww) / obj.unit),
+                                    ww * float(delta @ delta) / obj.unit**2)
