@@ -131,3 +131,19 @@ def test_squats_cold_start(model, spec):
     (the root is found with the whole trunk): every one of six squats cold-started within 5 mm."""
     errors = [_cold_error(model, spec, "squat", np.random.default_rng(200 + i)) for i in range(6)]
     assert max(errors) < 5.0, errors
+
+
+def test_hands_on_hips_cold_starts(family_errors):
+    """Hands on hips: the palms pressed on the hips hide body surface that the scan cannot show; the
+    cold start still puts the hands on the hips."""
+    assert family_errors["hands_on_hips"] < 5.0, family_errors
+
+
+def test_candidates_are_compared_without_the_reverse_term():
+    """Fits from different first states are compared by their energy without E_skin's reverse part."""
+    from toolkit.fit.objective import comparable_energy
+    from toolkit.fit.terms import TermLin
+
+    terms = [TermLin("skin", np.zeros(1), energy=1.0), TermLin("skin_reverse", np.zeros(1), energy=5.0),
+             TermLin("pose_prior", np.zeros(1), energy=0.25)]
+    assert comparable_energy(terms) == 1.25

@@ -24,7 +24,7 @@ from threadpoolctl import threadpool_limits
 from toolkit.body.lbs import pose_body
 from toolkit.errors import UnderclothError
 from toolkit.fit import terms as T
-from toolkit.fit.objective import Objective, energies, evaluate, evaluate_proxy, joint_depth
+from toolkit.fit.objective import Objective, comparable_energy, energies, evaluate, evaluate_proxy, joint_depth
 from toolkit.fit.solver import prepare_step
 from toolkit.io_atomic import write_npz
 from toolkit.scan import write_ply
@@ -155,7 +155,7 @@ class Clock:
 def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
                    warm: bool) -> tuple[T.BodyState, float, int]:
     """The globals stage (pose, translation, beta; T_Est fixed) on the proxy vertices: (state, energy of
-    its last sub-stage (inf without any), evaluations).
+    its last sub-stage without the reverse term (objective.comparable_energy; inf without any), evaluations).
 
     Not warm (a first state found for this scan): one sub-stage per solver.pose_depth_stages depth on the
     `coarse` objective, the first with the Geman-McClure scale annealed over solver.sigma_m, then the full
@@ -173,9 +173,10 @@ def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
     for k, (o, max_depth) in enumerate(stages):
         free = obj.free.copy()
         free[:3 * model.n_joints] &= np.repeat(depth <= max_depth, 3)
-        state, energy, _, n_it = iterate(o, partial(evaluate_proxy, o, n_skin=int(s["globals_skin_points"])), state,
-                                    s["iterations_globals"], sig if (k == 0 and not warm) else sig[-1:], False,
-                                    free, obj.proxy.model.n_vertices)
+        state, _, terms, n_it = iterate(o, partial(evaluate_proxy, o, n_skin=int(s["globals_skin_points"])), state,
+                                        s["iterations_globals"], sig if (k == 0 and not warm) else sig[-1:], False,
+                                        free, obj.proxy.model.n_vertices)
+        energy = comparable_energy(terms)
         n += n_it
     return state, energy, n
 

@@ -8,7 +8,9 @@
 - `automatic`: no previous frame and no landmarks: the candidates of the pose search over the kinematic
   tree (toolkit.fit.pose_search: any pose, from the scan points alone) and the upright pose facing
   either way along the scan's thinnest horizontal axis; a few globals iterations on each; the best
-  after them and the search's first go on to the globals stage, which keeps the lower energy.
+  after them and the search's first go on to the globals stage, which keeps the lower energy (both
+  compared without the body-to-scan term, a convergence aid that charges body surface hidden by
+  contact, a palm on the hip, as unexplained).
 
 `registration_start` chooses among them for stage 1 and returns the objective a cold start aligns with
 first (every point skin; toolkit.fit.objective.all_skin_objective).
@@ -25,7 +27,8 @@ from toolkit.body.model import BodyModel
 from toolkit.errors import UnderclothError
 from toolkit.fit import terms as T
 from toolkit.fit.frame import FrameFit, iterate
-from toolkit.fit.objective import Objective, all_skin_objective, evaluate_proxy, joint_depth, priors
+from toolkit.fit.objective import (Objective, all_skin_objective, comparable_energy, evaluate_proxy, joint_depth,
+                                   priors)
 from toolkit.fit.solver import solve_step
 from toolkit.scan import Scan
 
@@ -119,9 +122,9 @@ def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[
     search's candidates (toolkit.fit.pose_search) and the two upright states, ranked by the search's own
     score (body on the scan, scan covered), each after solver.iterations_flip globals iterations (trunk
     and legs only, the first Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse`
-    objective. Returned: the one of lowest energy after those iterations and, when another, the one the
-    search ranks first (its score judges unusual arms and legs better, the LM's energy poses near
-    upright; the globals stage runs from both and keeps the lower energy); (states, evaluations)."""
+    objective. Returned: the one of lowest energy after those iterations (without the body-to-scan
+    convergence aid: toolkit.fit.objective.comparable_energy) and, when another, the one the search
+    ranks first (the globals stage runs from both and keeps the lower energy); (states, evaluations)."""
     from toolkit.fit.pose_search import search
 
     model, s = coarse.model, coarse.s
@@ -132,11 +135,11 @@ def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[
                     also=upright_candidates(model, points, beta))
     states, energies, n = [], [], 0
     for cand in ranked:
-        c_state, c_energy, _, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
-                                             [float(s["sigma_m"][0])], False, trunk_free,
-                                             coarse.proxy.model.n_vertices)
+        c_state, _, c_terms, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
+                                            [float(s["sigma_m"][0])], False, trunk_free,
+                                            coarse.proxy.model.n_vertices)
         states.append(c_state)
-        energies.append(c_energy)
+        energies.append(comparable_energy(c_terms))
         n += n_it
     best = int(np.argmin(energies))
     return [states[best]] + ([states[0]] if best != 0 else []), n

@@ -348,6 +348,15 @@ def evaluate_proxy(obj: Objective, state: T.BodyState, sigma: float, n_skin: int
     return out, sum(t.energy for t in out)
 
 
+def comparable_energy(terms: list[T.TermLin]) -> float:
+    """The energy of evaluated terms without E_skin's reverse part: what fits from different first states
+    are compared by. The reverse term (body vertices to the skin points) is a convergence aid of the
+    globals stage; it charges body surface that no scan point can show (a palm pressed on the hip, an
+    arm against the side) at the full outlier cost, so it ranks poses with such contact below poses
+    without (hands on hips below hanging arms)."""
+    return float(sum(t.energy for t in terms if t.name != "skin_reverse"))
+
+
 def energies(terms: list[T.TermLin]) -> dict:
     """{term name: weighted energy, total} of evaluated terms (every name of TERM_NAMES present)."""
     e = {name: 0.0 for name in TERM_NAMES}
