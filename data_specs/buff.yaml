@@ -80,6 +80,10 @@ solver:
     points: 500
     scan_points: 1000
     grid_cell_m: 0.02
+    # body points this far behind skin are hidden by contact (a palm on the hip) and cost nothing:
+    # naked hands on hips 0/3 -> 3/3 cold starts below 5 mm; without the 4 cm bound arms crossed in
+    # front of the chest were put inside it (README, "cold starts in any pose")
+    hidden_m: [0.015, 0.04]
     sigma_m: 0.03
     sigma_coarse_m: 0.08
     coverage_weight: 3.0

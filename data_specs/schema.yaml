@@ -114,6 +114,7 @@ keys:
           points: {type: int, min: 10, required: true, doc: body surface points scored (about; every k-th model vertex)}
           scan_points: {type: int, min: 10, required: true, doc: random scan points whose coverage by the body parts is scored}
           grid_cell_m: {type: number, min: 0, required: true, doc: cell of the voxel grid of distances to the scan that scores body points}
+          hidden_m: {type: list, items: {type: number}, required: true, doc: "body points between these depths (near, far; metres) behind skin, by the scan's normals, cost nothing: hidden by contact (a palm on the hip)"}
           sigma_m: {type: number, min: 0, required: true, doc: scale of the robust distance cost d^2 / (d^2 + sigma^2)}
           sigma_coarse_m: {type: number, min: 0, required: true, doc: the same scale for the coarse grids (wider, as their candidates are far from exact fits)}
           coverage_weight: {type: number, min: 0, required: true, doc: weight of the scan-coverage term against the body-on-scan term}

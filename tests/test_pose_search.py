@@ -139,6 +139,22 @@ def test_hands_on_hips_cold_starts(family_errors):
     assert family_errors["hands_on_hips"] < 5.0, family_errors
 
 
+def test_distance_grid_frees_surface_hidden_behind_the_scan():
+    """Points a few cm inside a closed surface cost nothing given its outward normals; points outside,
+    just under the surface or deep inside keep their distance; without normals (or with zero normals:
+    cloth) nothing is hidden."""
+    rng = np.random.default_rng(0)
+    n = unit(rng.normal(size=(20000, 3)))
+    points = 0.2 * n
+    depth = {"outside": -0.1, "surface": 0.005, "hidden": 0.03, "deep": 0.1}
+    x = {k: np.array([[0.0, 0.0, 0.2 - d]]) for k, d in depth.items()}
+    hidden = ps.DistanceGrid(points, 0.02, 0.3, n, (0.015, 0.04))
+    assert hidden.distance(x["hidden"])[0] == 0.0
+    for grid in (hidden, ps.DistanceGrid(points, 0.02, 0.3), ps.DistanceGrid(points, 0.02, 0.3, 0 * n, (0.015, 0.04))):
+        for k in ("outside", "surface", "deep") if grid is hidden else depth:
+            assert abs(grid.distance(x[k])[0] - abs(depth[k])) < 0.025, (k, grid.distance(x[k]))
+
+
 def test_candidates_are_compared_without_the_reverse_term():
     """Fits from different first states are compared by their energy without E_skin's reverse part."""
     from toolkit.fit.objective import comparable_energy

@@ -84,18 +84,19 @@ def from_joints(obj: Objective, state: T.BodyState, joints: np.ndarray) -> T.Bod
     return state
 
 
-def _robust_body_points(points: np.ndarray) -> np.ndarray:
-    """Scan points near the person: within 1.5 m horizontally and 1.5 m vertically of the median (far outliers out)."""
+def _near_person(points: np.ndarray) -> np.ndarray:
+    """(P,) bool: scan points (P, 3) near the person, within 1.5 m horizontally and 1.5 m vertically of the
+    median (far outliers out; every point when fewer than 11 are)."""
     med = np.median(points, axis=0)
     d = points - med
     keep = (np.hypot(d[:, 0], d[:, 2]) < 1.5) & (np.abs(d[:, 1]) < 1.5)
-    return points[keep] if keep.sum() > 10 else points
+    return keep if keep.sum() > 10 else np.ones(len(points), dtype=bool)
 
 
 def upright_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -> list[T.BodyState]:
     """Upright states facing both ways along the thinnest horizontal axis of the scan points (P, 3), feet on
     the scan's floor, shape beta (B,)."""
-    pts = _robust_body_points(points)
+    pts = points[_near_person(points)]
     xz = pts[:, [0, 2]] - np.median(pts[:, [0, 2]], axis=0)
     evals, evecs = np.linalg.eigh(xz.T @ xz)
     side = evecs[:, 1]  # widest horizontal direction: the body's left-right axis
@@ -117,22 +118,26 @@ def upright_candidates(model: BodyModel, points: np.ndarray, beta: np.ndarray) -
     return out
 
 
-def automatic(coarse: Objective, points: np.ndarray, beta: np.ndarray) -> tuple[list[T.BodyState], int]:
-    """First states of a cold start on the scan points (P, 3) near the person, shape beta (B,): the pose
-    search's candidates (toolkit.fit.pose_search) and the two upright states, ranked by the search's own
-    score (body on the scan, scan covered), each after solver.iterations_flip globals iterations (trunk
-    and legs only, the first Geman-McClure scale, solver.flip_skin_points skin points) on the `coarse`
-    objective. Returned: the one of lowest energy after those iterations (without the body-to-scan
-    convergence aid: toolkit.fit.objective.comparable_energy) and, when another, the one the search
-    ranks first (the globals stage runs from both and keeps the lower energy); (states, evaluations)."""
+def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray) -> tuple[list[T.BodyState], int]:
+    """First states of a cold start on the scan's points near the person (and the normals of those
+    labelled skin, skin (P,) bool: body surface behind skin is hidden by contact, behind cloth it is
+    merely covered), shape beta (B,): the pose search's candidates (toolkit.fit.pose_search) and the
+    two upright states, ranked by the search's own score (body on the scan, scan covered), each after solver.iterations_flip globals
+    iterations (trunk and legs only, the first Geman-McClure scale, solver.flip_skin_points skin points)
+    on the `coarse` objective. Returned: the one of lowest energy after those iterations (without the
+    body-to-scan convergence aid: toolkit.fit.objective.comparable_energy) and, when another, the one
+    the search ranks first (the globals stage runs from both and keeps the lower energy); (states,
+    evaluations)."""
     from toolkit.fit.pose_search import search
 
     model, s = coarse.model, coarse.s
     trunk_free = coarse.free.copy()
     trunk_free[:3 * model.n_joints] &= np.repeat(joint_depth(model.parents) <= s["pose_depth_stages"][0], 3)
     flip_eval = partial(evaluate_proxy, coarse, n_skin=int(s["flip_skin_points"]))
-    ranked = search(_robust_body_points(points), model, beta, s["pose_search"],
-                    also=upright_candidates(model, points, beta))
+    near = _near_person(scan.points)
+    ranked = search(scan.points[near], model, beta, s["pose_search"],
+                    also=upright_candidates(model, scan.points, beta),
+                    normals=scan.normals[near] * skin[near, None])
     states, energies, n = [], [], 0
     for cand in ranked:
         c_state, _, c_terms, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
@@ -156,5 +161,5 @@ def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,
     if previous is not None:
         return [warm_state(model, previous.pose, previous.trans, previous.beta, previous.T_Est)], obj, True, 0
     coarse = all_skin_objective(obj, scan) if obj.any_cloth else obj
-    starts, n = automatic(coarse, scan.points, np.zeros(model.n_betas))
+    starts, n = automatic(coarse, scan, np.zeros(model.n_betas), obj.scan_is_skin)
     return starts, coarse, False, n

@@ -7,8 +7,9 @@ weight): a few hundred surface points and one capsule per part. A pose hypothesi
     E = mean over body points of rho(distance to the scan)                      (the body lies on the scan)
       + coverage_weight * mean over scan points of rho(distance to the capsules)  (the scan is explained)
 
-with rho(d) = d^2 / (d^2 + sigma^2). The search is coarse to fine over the kinematic tree, every stage
-scoring all its candidates in one batched evaluation:
+with rho(d) = d^2 / (d^2 + sigma^2), and distance 0 for body points hidden_m[0] to hidden_m[1] behind
+skin (by the scan's normals: surface hidden by contact, a palm on the hip; DistanceGrid). The search is
+coarse to fine over the kinematic tree, every stage scoring all its candidates in one batched evaluation:
 
 1. root: facing (yaw_steps about the vertical) x forward tilt (pitch_deg) x pelvis height (drop_m) x
    pelvis behind the scan's median point (back_m), each fitted rigidly onto the scan by ICP on the
@@ -165,9 +166,17 @@ def _capsule_block(q: np.ndarray, qq: np.ndarray, a: np.ndarray, b: np.ndarray, 
 class DistanceGrid:
     """Distance (m) from any point to the nearest scan point, looked up in a voxel grid (Euclidean
     distance transform of the occupied cells, cell metres; about cell off), and the nearest occupied
-    cell's mean scan point (the correspondences of the root stage's rigid fits): build once per scan."""
+    cell's mean scan point (the correspondences of the root stage's rigid fits): build once per scan.
 
-    def __init__(self, points: np.ndarray, cell: float, pad: float):
+    With the points' outward normals (P, 3) (zero: a point that hides nothing, e.g. cloth), cells
+    hidden_m = (near, far) metres behind the surface (on the inner side of their nearest occupied cell,
+    whose points' normals agree) get distance 0: body surface there is hidden by contact (a palm on
+    the hip, an arm against the side: a few cm under the skin in front of it) and has no scan points to
+    lie on. Nearer cells are the surface's own (a body slightly too big or small), farther ones deep
+    inside the body (a forearm put through the chest), so both keep their distance."""
+
+    def __init__(self, points: np.ndarray, cell: float, pad: float, normals: np.ndarray | None = None,
+                 hidden_m: tuple[float, float] = (0.0, 0.0)):
         from scipy.ndimage import distance_transform_edt
 
         self.cell = cell
@@ -179,17 +188,25 @@ class DistanceGrid:
         self.far = float(pad)
         dist, near = distance_transform_edt(~occupied, return_indices=True)
         grid = (dist * cell).astype(np.float32)
-        # flat, with one layer of `far` cells around it: a cell index clipped to [-1, dims] is looked up directly
-        padded = np.pad(grid.astype(np.float64), 1, constant_values=self.far)
-        self._flat = padded.ravel()
-        self._strides = np.array([padded.shape[1] * padded.shape[2], padded.shape[2], 1], dtype=np.float64)
-        # each occupied cell's mean scan point, and per cell the nearest occupied cell (padded like the grid)
+        # each occupied cell's mean scan point, and per cell the nearest occupied cell
         cells, inv = np.unique(np.ravel_multi_index(idx.T, self.dims), return_inverse=True)
         count = np.bincount(inv)
         self.means = np.column_stack([np.bincount(inv, points[:, a]) / count for a in range(3)])
         lookup = np.zeros(int(np.prod(self.dims)), dtype=np.int32)
         lookup[cells] = np.arange(len(cells), dtype=np.int32)
-        self._owner = np.pad(lookup[np.ravel_multi_index(tuple(near), self.dims)], 1, mode="edge").ravel()
+        owner = lookup[np.ravel_multi_index(tuple(near), self.dims)]
+        if normals is not None:
+            # the mean normal of each cell's nearest occupied cell: short where a cell holds both sides of a thin part
+            n_near = np.column_stack([np.bincount(inv, normals[:, a]) / count for a in range(3)])[owner.reshape(-1)]
+            side = np.einsum("ca,ca->c", (np.indices(self.dims) - near).reshape(3, -1).T, n_near)
+            consistent = np.einsum("ca,ca->c", n_near, n_near) > 0.25
+            depth = grid.reshape(-1)
+            depth[(side < 0) & consistent & (depth >= hidden_m[0]) & (depth <= hidden_m[1])] = 0.0
+        # flat, with one layer of `far` cells around it: a cell index clipped to [-1, dims] is looked up directly
+        padded = np.pad(grid.astype(np.float64), 1, constant_values=self.far)
+        self._flat = padded.ravel()
+        self._strides = np.array([padded.shape[1] * padded.shape[2], padded.shape[2], 1], dtype=np.float64)
+        self._owner = np.pad(owner, 1, mode="edge").ravel()
 
     def _cells(self, x: np.ndarray) -> np.ndarray:
         """(...) flat indices into the padded grid of the cells of points x (..., 3)."""
@@ -538,15 +555,17 @@ def _search_parts(sc: _Scorer, R: np.ndarray, trans: np.ndarray, limbs: list, sp
 
 
 def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict,
-           also: list[BodyState] = ()) -> list[BodyState]:
+           also: list[BodyState] = (), normals: np.ndarray | None = None) -> list[BodyState]:
     """Cold-start candidates for scan points (P, 3) (metres, Y up, outliers removed), the model with
     shape beta (B,), settings s (the spec's `solver.pose_search`): the `candidates` best BodyStates
     (pose (J, 3), trans (3,), beta, D = 0) and the states `also` (other first guesses, scored the
-    same way), lowest energy first."""
+    same way), lowest energy first. normals (P, 3): the points' outward normals (zero rows for points
+    that hide nothing; body points hidden_m behind the scan surface then cost nothing: DistanceGrid)."""
     rng = np.random.default_rng(0)
     q = points[rng.choice(len(points), min(len(points), int(s["scan_points"])), replace=False)]
     body = part_body(model, beta, s)
-    sc = _Scorer(body, DistanceGrid(points, float(s["grid_cell_m"]), 0.3), q, s)
+    grid = DistanceGrid(points, float(s["grid_cell_m"]), 0.3, normals, tuple(float(x) for x in s["hidden_m"]))
+    sc = _Scorer(body, grid, q, s)
     roots, trans = _root_stage(sc, points)
     flips = roots.copy()
     flips[:, 0] = rotation_about([0.0, 1.0, 0.0], np.full(len(roots), np.pi)) @ roots[:, 0]
