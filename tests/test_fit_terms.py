@@ -132,6 +132,25 @@ def test_skin_term_energy_and_reverse(setup):
     assert np.all(np.abs(lin.r) <= np.sqrt(100.0 / 10) * dist + 1e-12)
 
 
+def test_normal_gated_terms_rescored_at_another_scale_charge_their_outliers(setup):
+    """energy_at(sigma) of a term with a normal gate equals that term computed at sigma: the pairs the gate
+    made outliers cost sigma^2 there too (the annealing compares a trial's energy with this estimate)."""
+    from toolkit.geometry import vertex_normals
+
+    model, state, rng = setup
+    body = state.linearise(model)
+    vn = vertex_normals(body.vertices, model.f)
+    pts = body.vertices[::7] + rng.normal(size=(len(body.vertices[::7]), 3)) * 0.01
+    pn = vn[::7].copy()
+    pn[::3] *= -1  # a third of the points face the other way: the gate makes them outliers
+    for make in (lambda sg: T.skin_term(body, model.f, pts, 100.0, sg, 0.01, pn, 0.0),
+                 lambda sg: T.skin_vertex_term(body, vn, pts, 100.0, sg, 0.01, pn, 0.0)):
+        coarse, fine = make(0.05), make(0.01)
+        assert not coarse.robust[2].all()
+        assert np.isclose(coarse.energy_at(0.01 / 0.01), fine.energy, rtol=1e-12)
+        assert np.isclose(fine.energy_at(0.05 / 0.01), coarse.energy, rtol=1e-12)
+
+
 def _cloth_around(model, state, rng):
     """The linearised body, cloth points near each vertex (N, 3) with random unit normals (N, 3), fit weights (N,)."""
     n = model.n_vertices

@@ -31,14 +31,15 @@ from toolkit.geometry import MeshQuery, PointIndex, outside_mask
 
 class TermLin:
     """One linearised term: r (M,), Jg (M, P) or None, JD csr (M, 3 N) or None, C0 csr (N, N) or its
-    diagonal (N,) or None, energy (float, weighted true value), name, robust (scale, distances) of a
-    Geman-McClure term. The Jacobians are given, or computed by `jacobians() -> (Jg, JD, C0)` on first
-    use, so that a trial state the solver rejects (or the last one, which takes no step) costs only its
+    diagonal (N,) or None, energy (float, weighted true value), name, robust (scale, distances (M,), kept
+    (M,) bool or None: False where a normal gate made the pair an outlier) of a Geman-McClure term. The
+    Jacobians are given, or computed by `jacobians() -> (Jg, JD, C0)` on first use, so that a trial state the solver rejects (or the last one, which takes no step) costs only its
     residuals."""
 
     def __init__(self, name: str, r: np.ndarray, Jg: np.ndarray | None = None, JD: sp.csr_matrix | None = None,
                  C0: sp.csr_matrix | np.ndarray | None = None, energy: float = 0.0,
-                 robust: tuple[float, np.ndarray] | None = None, jacobians: Callable[[], tuple] | None = None):
+                 robust: tuple[float, np.ndarray, np.ndarray | None] | None = None,
+                 jacobians: Callable[[], tuple] | None = None):
         self.name, self.r, self.energy, self.robust = name, r, energy, robust
         self._blocks, self._jacobians = (Jg, JD, C0), jacobians
 
@@ -60,11 +61,15 @@ class TermLin:
         return self._block(2)
 
     def energy_at(self, sigma_units: float) -> float:
-        """The term's energy with another Geman-McClure scale (robust terms; others unchanged)."""
+        """The term's energy with another Geman-McClure scale (robust terms; others unchanged); gated-out
+        pairs cost sigma^2 at that scale, as the term itself charges them."""
         if self.robust is None:
             return self.energy
-        scale, d = self.robust
-        return scale * float(geman_mcclure(d, sigma_units)[0].sum())
+        scale, d, kept = self.robust
+        rho = geman_mcclure(d, sigma_units)[0]
+        if kept is not None:
+            rho = np.where(kept, rho, sigma_units**2)
+        return scale * float(rho.sum())
 
 
 @dataclass
@@ -149,11 +154,12 @@ def skin_residuals(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, fa
 
 def _normal_gate(rho: np.ndarray, w_irls: np.ndarray, n_a: np.ndarray | None, n_b: np.ndarray, min_dot: float,
                  sigma_units: float):
-    """Pairs whose normals n_a, n_b (M, 3) disagree (dot <= min_dot) count as outliers: cost sigma^2, weight 0."""
+    """Pairs whose normals n_a, n_b (M, 3) disagree (dot <= min_dot) count as outliers: cost sigma^2, weight 0.
+    Returns rho, w_irls and the kept mask (M,) bool (None without n_a)."""
     if n_a is None:
-        return rho, w_irls
+        return rho, w_irls, None
     ok = np.einsum("ic,ic->i", n_a, n_b) > min_dot
-    return np.where(ok, rho, sigma_units**2), np.where(ok, w_irls, 0.0)
+    return np.where(ok, rho, sigma_units**2), np.where(ok, w_irls, 0.0), ok
 
 
 def skin_term(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, weight: float, sigma: float,
@@ -163,12 +169,12 @@ def skin_term(body: BodyJacobian, faces: np.ndarray, points: np.ndarray, weight:
     With point_normals (S, 3), points whose normal and the body's differ (dot <= min_dot) are outliers."""
     cl = MeshQuery(body.vertices, faces).closest(points)
     rho, w_irls = geman_mcclure(cl.dist / unit, sigma / unit)
-    rho, w_irls = _normal_gate(rho, w_irls, point_normals, cl.normal, min_dot, sigma / unit)
+    rho, w_irls, kept = _normal_gate(rho, w_irls, point_normals, cl.normal, min_dot, sigma / unit)
     scale = weight / max(len(points), 1)
     energy = scale * float(rho.sum())
     sqrt_w = np.sqrt(scale * w_irls) / unit
     lin = skin_residuals(body, faces, points, cl.face, cl.bary, cl.normal, sqrt_w, energy)
-    lin.robust = (scale, cl.dist / unit)
+    lin.robust = (scale, cl.dist / unit, kept)
     return lin
 
 
@@ -181,11 +187,11 @@ def skin_vertex_term(body: BodyJacobian, vertex_normals: np.ndarray, points: np.
     _, idx = PointIndex(body.vertices).nearest(points)
     d = np.einsum("ic,ic->i", vertex_normals[idx], body.vertices[idx] - points) / unit
     rho, w_irls = geman_mcclure(d, sigma / unit)
-    rho, w_irls = _normal_gate(rho, w_irls, point_normals, vertex_normals[idx], min_dot, sigma / unit)
+    rho, w_irls, kept = _normal_gate(rho, w_irls, point_normals, vertex_normals[idx], min_dot, sigma / unit)
     scale = weight / max(len(points), 1)
     lin = vertex_plane_residuals(body, "skin", idx, points, vertex_normals[idx], np.sqrt(scale * w_irls) / unit,
                                  scale * float(rho.sum()))
-    lin.robust = (scale, d)
+    lin.robust = (scale, d, kept)
     return lin
 
 
@@ -198,12 +204,12 @@ def skin_reverse_term(body: BodyJacobian, idx: np.ndarray, targets: np.ndarray, 
     n = body.vertices.shape[0]
     d = np.einsum("ic,ic->i", normals[idx], body.vertices[idx] - targets[idx]) / unit
     rho, w_irls = geman_mcclure(d, sigma / unit)
-    rho, w_irls = _normal_gate(rho, w_irls, None if body_normals is None else body_normals[idx], normals[idx],
+    rho, w_irls, kept = _normal_gate(rho, w_irls, None if body_normals is None else body_normals[idx], normals[idx],
                                min_dot, sigma / unit)
     scale = weight / n
     lin = vertex_plane_residuals(body, "skin_reverse", idx, targets[idx], normals[idx],
                                  np.sqrt(scale * w_irls) / unit, scale * float(rho.sum()))
-    lin.robust = (scale, d)
+    lin.robust = (scale, d, kept)
     return lin
 
 
