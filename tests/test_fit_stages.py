@@ -180,7 +180,7 @@ def test_fusion_mesh_keeps_the_start_of_lowest_energy(model):
     from toolkit.tasks import fusion_mesh_from
 
     rng = np.random.default_rng(3)
-    beta = rng.normal(size=model.n_betas) * 0.8
+    beta = rng.normal(size=model.n_betas) * 1.2
     body = pose_body(model, None, None, beta).vertices
     vlabel, thick = cloth_thickness(model)
     outer = body + vertex_normals(body, model.f) * thick[:, None]
