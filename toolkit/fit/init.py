@@ -122,9 +122,9 @@ def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray)
     """First states of a cold start on the scan's points near the person (and the normals of those
     labelled skin, skin (P,) bool: body surface behind skin is hidden by contact, behind cloth it is
     merely covered), shape beta (B,): the pose search's candidates (toolkit.fit.pose_search) and the
-    two upright states, ranked by the search's own score (body on the scan, scan covered), each after solver.iterations_flip globals
-    iterations (trunk and legs only, the first Geman-McClure scale, solver.flip_skin_points skin points)
-    on the `coarse` objective. Returned: the one of lowest energy after those iterations (without the
+    two upright states, ranked by the search's own score (body on the scan, scan covered), each after
+    solver.iterations_flip globals iterations (trunk and legs only, the first Geman-McClure scale,
+    solver.flip_skin_points skin points) on the `coarse` objective. Returned: the one of lowest energy after those iterations (without the
     body-to-scan convergence aid: toolkit.fit.objective.comparable_energy) and, when another, the one
     the search ranks first (the globals stage runs from both and keeps the lower energy); (states,
     evaluations)."""

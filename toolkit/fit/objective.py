@@ -8,8 +8,8 @@
 - E_outside: body vertices outside the cloth-labelled scan pushed back inside.
 - E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
-- E_detail (in the refinement, l_detail = refine.detail; toolkit.fit.detail): the same vertices pulled along their normals by the
-  short-scale part of their gap to the cloth, so the body takes the cloth's shape at scales shorter than
+- E_detail (in the refinement, l_detail = refine.detail; toolkit.fit.detail): the same vertices pulled
+  along their normals by the short-scale part of their gap to the cloth, so the body takes the cloth's shape at scales shorter than
   solver.detail_smooth_m (a belly under a shirt), not its distance.
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
   stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`).
@@ -38,7 +38,8 @@ from toolkit.fit.detail import detail_term
 from toolkit.geometry import GeodesicField, PointIndex, mesh_edges, vertex_normals
 from toolkit.scan import Scan
 
-TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "detail", "cpl", "pose_prior", "shape_prior", "joint_limits", "joints")
+TERM_NAMES = ("skin", "skin_reverse", "outside", "fit", "detail", "cpl", "pose_prior", "shape_prior", "joint_limits",
+              "joints")
 
 
 @dataclass

@@ -191,13 +191,17 @@ class DistanceGrid:
         # each occupied cell's mean scan point, and per cell the nearest occupied cell
         cells, inv = np.unique(np.ravel_multi_index(idx.T, self.dims), return_inverse=True)
         count = np.bincount(inv)
-        self.means = np.column_stack([np.bincount(inv, points[:, a]) / count for a in range(3)])
+
+        def cell_mean(v):  # (cells, 3) the mean of per-point vectors v (P, 3) in each occupied cell
+            return np.column_stack([np.bincount(inv, v[:, a]) / count for a in range(3)])
+
+        self.means = cell_mean(points)
         lookup = np.zeros(int(np.prod(self.dims)), dtype=np.int32)
         lookup[cells] = np.arange(len(cells), dtype=np.int32)
         owner = lookup[np.ravel_multi_index(tuple(near), self.dims)]
         if normals is not None:
             # the mean normal of each cell's nearest occupied cell: short where a cell holds both sides of a thin part
-            n_near = np.column_stack([np.bincount(inv, normals[:, a]) / count for a in range(3)])[owner.reshape(-1)]
+            n_near = cell_mean(normals)[owner.reshape(-1)]
             side = np.einsum("ca,ca->c", (np.indices(self.dims) - near).reshape(3, -1).T, n_near)
             consistent = np.einsum("ca,ca->c", n_near, n_near) > 0.25
             depth = grid.reshape(-1)
@@ -402,7 +406,8 @@ def _distinct(e: np.ndarray, yaw: np.ndarray, trans: np.ndarray, n: int) -> np.n
 def _spine_bends(s: dict, roll: bool = True) -> np.ndarray:
     """Local rotations (S, 3, 3) of each of spine1-3 for the spine grid's bends (pitch x roll x yaw, a
     third of the bend each; roll False: pitch x yaw only)."""
-    grids = [np.deg2rad(np.asarray(s[k], dtype=np.float64)) for k in ("spine_pitch_deg", "spine_roll_deg", "spine_yaw_deg")]
+    grids = [np.deg2rad(np.asarray(s[k], dtype=np.float64))
+             for k in ("spine_pitch_deg", "spine_roll_deg", "spine_yaw_deg")]
     if not roll:
         grids[1] = np.zeros(1)
     P, Ro, Yw = (g.ravel() for g in np.meshgrid(*grids, indexing="ij"))
