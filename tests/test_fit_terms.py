@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from toolkit.fit import terms as T
 from toolkit.geometry import mesh_edges
@@ -273,3 +274,63 @@ def test_joint_limits_penalise_only_beyond_the_limits():
     lin = T.limit_term(wild, lim, 0.1, 0.01, free)
     assert np.count_nonzero(lin.r) == 3
     _fd_check(model, wild, lambda st: T.limit_term(st, lim, 0.1, 0.01, free))
+
+
+@pytest.mark.parametrize("with_D", [False, True])
+def test_step_over_some_globals_equals_the_dense_solve_of_every_column(with_D, random_model):
+    """The solver assembles the normal equations over the free globals alone, the terms computing only those
+    Jacobian columns: the same step as every column's Jacobian sliced and the damped system solved densely."""
+    from toolkit.fit.solver import solve_step
+
+    rng = np.random.default_rng(2)
+    model = random_model(n=30, n_betas=3)
+    state = _state(model, rng)
+    n, P = model.n_vertices, state.globals_vector().size
+    edges = mesh_edges(model.f)
+    K = T.coupling_operator(n, edges, np.full(len(edges), 0.1), np.full(n, 0.01))
+    idx = rng.choice(n, 25, replace=False)
+    q, nn = rng.normal(size=(25, 3)), rng.normal(size=(25, 3))
+    nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+    free = np.zeros(P, dtype=bool)
+    free[rng.choice(P - 6, 20, replace=False)] = True
+    free[-6:] = True  # some translation and beta
+    joints = rng.normal(size=(24, 3))
+
+    def terms():
+        body = state.linearise(model)
+        return [T.vertex_plane_residuals(body, "x", idx, q, nn, np.ones(25)),
+                T.joint_residuals(body, model.J_regressor, joints, np.ones(24, bool), 0.1),
+                *T.prior_terms(state, np.full((24, 3), 0.3), 1.0, np.ones(24, bool), False),
+                T.coupling_term(state.D, K)]
+    mu, mu_D = 0.01, 1e-9
+    dx, dD, _ = solve_step(terms(), P, n, free, with_D, damping=mu, damping_D=mu_D)
+    whole = terms()
+    f = np.flatnonzero(free)
+    J = np.concatenate([t.Jg[:, f] if t.Jg is not None else np.zeros((len(t.r), len(f))) for t in whole])
+    r = np.concatenate([t.r for t in whole])
+    A = J.T @ J
+    A += mu * np.diag(np.diag(A)) + 1e-12 * np.eye(len(f))
+    if not with_D:
+        assert dD is None
+        assert np.allclose(dx[f], -np.linalg.solve(A, J.T @ r), rtol=1e-9, atol=1e-12)
+        assert np.all(dx[~free] == 0)
+        return
+    JD = sp.vstack([t.JD if t.JD is not None else sp.csr_matrix((len(t.r), 3 * n)) for t in whole]).toarray()
+    C0 = sum((sp.diags(t.C0) if isinstance(t.C0, np.ndarray) else t.C0).toarray()
+             for t in whole if t.C0 is not None)
+    C = C0 + np.eye(n) * (mu_D * C0.diagonal().max() + 1e-30)
+    M = np.block([[A, J.T @ JD], [JD.T @ J, np.kron(C, np.eye(3))]])
+    want = -np.linalg.solve(M, np.concatenate([J.T @ r, JD.T @ r]))
+    assert np.allclose(dx[f], want[:len(f)], rtol=1e-7, atol=1e-10)
+    assert np.allclose(dD.reshape(-1), want[len(f):], rtol=1e-7, atol=1e-10)
+
+
+def test_a_term_with_some_jacobian_columns_gives_no_others(setup):
+    model, state, rng = setup
+    body = state.linearise(model)
+    lin = T.vertex_plane_residuals(body, "x", np.arange(5), rng.normal(size=(5, 3)), np.eye(3)[[0, 1, 2, 0, 1]],
+                                   np.ones(5))
+    cols = np.array([3, 4, 5, 72])
+    assert np.array_equal(lin.globals_jacobian(cols), lin.globals_jacobian(cols.copy()))
+    with pytest.raises(ValueError, match="other global columns"):
+        lin.globals_jacobian(None)

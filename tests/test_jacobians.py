@@ -97,3 +97,22 @@ def test_template_block_alone_matches_the_full_jacobian(random_model):
     part = body_jacobian(model, pose, trans, beta, tpl, with_globals=False, with_template=False)
     assert part.d_globals is None and not part.with_template and full.with_template
     assert np.allclose(part.vertices, full.vertices) and np.allclose(part.d_template, full.d_template)
+
+
+@pytest.mark.parametrize("posedirs", [True, False])
+@pytest.mark.parametrize("columns", [np.r_[0:12, 27:30, 72:79], np.r_[9:15], np.r_[72:75], np.r_[75:79],
+                                     np.r_[3:6, 78], np.zeros(0, dtype=np.int64)])
+def test_some_global_columns_equal_those_of_the_whole_jacobian(posedirs, columns, random_model):
+    """A step over some globals computes only their columns: those of the whole d_globals (to rounding: the pose
+    correctives' products over fewer joints may add in another order)."""
+    rng = np.random.default_rng(5)
+    model = random_model(posedirs=posedirs)
+    pose, trans, beta = rng.normal(size=(24, 3)) * 0.5, rng.normal(size=3), rng.normal(size=4)
+    tpl = model.rest_shape(beta) + rng.normal(size=(model.n_vertices, 3)) * 0.02
+    whole = body_jacobian(model, pose, trans, beta, tpl, beta_moves_template=True).d_globals
+    jac = body_jacobian(model, pose, trans, beta, tpl, beta_moves_template=True)
+    some = jac.globals_columns(columns)
+    assert some.shape == (model.n_vertices, 3, len(columns))
+    assert np.allclose(some, whole[:, :, columns], rtol=1e-14, atol=1e-15)
+    assert jac.globals_columns(columns) is some  # kept for the terms of the same step
+    assert np.array_equal(jac.d_globals, whole)

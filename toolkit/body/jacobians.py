@@ -34,23 +34,32 @@ from toolkit.body.model import BodyModel
 @dataclass
 class BodyJacobian:
     """Posed body and its derivatives: `posed` (lbs.Posed), `d_globals` (N, 3, P) with columns
-    [pose 3 J | trans 3 | beta B] (None when not computed; computed by `globals_fn` on first use, so a
-    state that is only scored never pays for it), `d_template` (N, 3, 3) block diagonal; `n_pose`,
-    `n_betas` sizes; `with_template` False tells the fit terms to leave out their template columns."""
+    [pose 3 J | trans 3 | beta B] (None when not computed; computed by `globals_fn(columns)` on first use, so
+    a state that is only scored never pays for it, and a step over some globals only computes theirs:
+    `globals_columns`), `d_template` (N, 3, 3) block diagonal; `n_pose`, `n_betas` sizes; `with_template`
+    False tells the fit terms to leave out their template columns."""
 
     posed: Posed
     d_template: np.ndarray
     n_pose: int
     n_betas: int
     with_template: bool = True
-    globals_fn: Callable[[], np.ndarray] | None = field(default=None, repr=False)
-    _d_globals: np.ndarray | None = field(default=None, init=False, repr=False)
+    globals_fn: Callable[[np.ndarray | None], np.ndarray] | None = field(default=None, repr=False)
+    _d_globals: tuple = field(default=(None, None), init=False, repr=False)
 
     @property
     def d_globals(self) -> np.ndarray | None:
-        if self._d_globals is None and self.globals_fn is not None:
-            self._d_globals, self.globals_fn = self.globals_fn(), None
-        return self._d_globals
+        return self.globals_columns(None)
+
+    def globals_columns(self, columns: np.ndarray | None) -> np.ndarray | None:
+        """(N, 3, C) the columns (C,) of d_globals (None: all of them), computed alone on first use and kept
+        for the next call with the same columns; None without global Jacobians."""
+        if self.globals_fn is None:
+            return None
+        key = None if columns is None else np.asarray(columns).tobytes()
+        if self._d_globals[1] is None or self._d_globals[0] != key:
+            self._d_globals = (key, self.globals_fn(columns))
+        return self._d_globals[1]
 
     @property
     def vertices(self) -> np.ndarray:
@@ -132,8 +141,10 @@ def body_jacobian(model: BodyModel, pose: np.ndarray | None = None, trans: np.nd
 
 
 def _globals_jacobian(model: BodyModel, pose: np.ndarray, posed: Posed, TR: np.ndarray,
-                      beta_moves_template: bool) -> np.ndarray:
-    """d_globals (N, 3, P) of a posed body (see body_jacobian); TR (N, 3, 3) the blended rotations."""
+                      beta_moves_template: bool, columns: np.ndarray | None = None) -> np.ndarray:
+    """d_globals (N, 3, P) of a posed body (see body_jacobian), or only its columns (C,) (N, 3, C): the pose
+    columns of the joints named there, translation and beta when any of theirs is; TR (N, 3, 3) the
+    blended rotations."""
     nj, nb, n = model.n_joints, model.n_betas, model.n_vertices
     c = _model_constants(model)
     W, D = c["jac_W"], c["jac_D"]
@@ -142,31 +153,37 @@ def _globals_jacobian(model: BodyModel, pose: np.ndarray, posed: Posed, TR: np.n
     G_R = _world_rotations(R, model.parents)
     g = posed.joints
     parent_R = np.concatenate([np.eye(3)[None], G_R[model.parents[1:]]])
+    cols = np.arange(3 * nj + 3 + nb) if columns is None else np.asarray(columns, dtype=np.int64)
+    ks = np.unique(cols[cols < 3 * nj] // 3)  # (K,) the joints whose pose columns are wanted
+    k3 = 3 * len(ks)
+    d_globals = np.empty((n, 3, k3 + 3 + nb))  # [pose 3 K | trans 3 | beta B]
 
-    omega = parent_R @ left_jacobian_so3(pose)  # (J, 3, 3c): world axis of d r_kc
-    y = (t @ A[:, :, :3].transpose(1, 0, 2).reshape(3 * nj, 3).T).reshape(n, 3, nj) + A[:, :, 3].T
-    u = (y * model.weights[:, None, :]) @ D - W[:, None, :] * g.T  # (N, 3e, J)
-    # d v[n, a] / d r[k, c] = (omega[k, :, c] x u[n, :, k])[a] = sum_e u[n, e, k] Q[k, e, (a, c)]
-    Q = -np.einsum("eab,kbc->keac", _AXIS_SKEW, omega).reshape(nj, 3, 9)
-    d_globals = np.empty((n, 3, 3 * nj + 3 + nb))
-    d_pose = np.ascontiguousarray(u.transpose(2, 0, 1)) @ Q  # (J, N, 9)
-    d_globals[:, :, :3 * nj].reshape(n, 3, nj, 3)[...] = d_pose.reshape(nj, n, 3, 3).transpose(1, 2, 0, 3)
+    if len(ks):
+        omega = parent_R[ks] @ left_jacobian_so3(pose[ks])  # (K, 3, 3c): world axis of d r_kc
+        y = (t @ A[:, :, :3].transpose(1, 0, 2).reshape(3 * nj, 3).T).reshape(n, 3, nj) + A[:, :, 3].T
+        u = ((y * model.weights[:, None, :]).reshape(3 * n, nj) @ D[:, ks]).reshape(n, 3, len(ks))
+        u -= W[:, None, ks] * g[ks].T  # (N, 3e, K)
+        # d v[n, a] / d r[k, c] = (omega[k, :, c] x u[n, :, k])[a] = sum_e u[n, e, k] Q[k, e, (a, c)]
+        Q = -np.einsum("eab,kbc->keac", _AXIS_SKEW, omega).reshape(len(ks), 3, 9)
+        d_pose = np.ascontiguousarray(u.transpose(2, 0, 1)) @ Q  # (K, N, 9)
+        d_globals[:, :, :k3].reshape(n, 3, len(ks), 3)[...] = d_pose.reshape(len(ks), n, 3, 3).transpose(1, 2, 0, 3)
+        if model.posedirs is not None and ks[-1] > 0:
+            kp = ks[ks > 0]
+            dpf = _rotation_derivatives(pose, R)[kp].reshape(len(kp), 9, 3)  # d pose_feature / d r_kc
+            drest = (c["jac_posedirs"][kp - 1] @ dpf).reshape(len(kp), n, 3, 3).transpose(1, 2, 0, 3)
+            d_globals[:, :, k3 - 3 * len(kp):k3] += TR @ drest.reshape(n, 3, -1)
 
-    if model.posedirs is not None:
-        dpf = _rotation_derivatives(pose, R)[1:].reshape(nj - 1, 9, 3)  # d pose_feature / d r_kc
-        drest = (c["jac_posedirs"] @ dpf).reshape(nj - 1, n, 3, 3).transpose(1, 2, 0, 3).reshape(n, 3, -1)
-        d_globals[:, :, 3:3 * nj] += TR @ drest
-
-    H = parent_R - G_R
-    H[0] = np.eye(3) - G_R[0]
-    HJS = np.einsum("mab,mbk->mak", H, c["jac_JS"])  # (J, 3, B)
-    d_beta = (W @ HJS.reshape(nj, -1)).reshape(n, 3, nb)
-    if beta_moves_template:
-        d_beta += TR @ model.shapedirs
-    d_globals[:, :, 3 * nj + 3:] = d_beta
-
-    d_globals[:, :, 3 * nj:3 * nj + 3] = c["jac_wsum"][:, None, None] * np.eye(3)
-    return d_globals
+    if (cols >= 3 * nj + 3).any():
+        H = parent_R - G_R
+        H[0] = np.eye(3) - G_R[0]
+        HJS = np.einsum("mab,mbk->mak", H, c["jac_JS"])  # (J, 3, B)
+        d_beta = (W @ HJS.reshape(nj, -1)).reshape(n, 3, nb)
+        if beta_moves_template:
+            d_beta += TR @ model.shapedirs
+        d_globals[:, :, k3 + 3:] = d_beta
+    d_globals[:, :, k3:k3 + 3] = c["jac_wsum"][:, None, None] * np.eye(3)
+    at = np.where(cols < 3 * nj, 3 * np.searchsorted(ks, cols // 3) + cols % 3, cols - 3 * nj + k3)
+    return d_globals if np.array_equal(at, np.arange(d_globals.shape[2])) else d_globals[:, :, at]
 
 
 _AXIS_SKEW = skew(np.eye(3))  # (3e, 3, 3): [e_e]_x

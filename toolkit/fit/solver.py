@@ -53,8 +53,10 @@ class ScalarFactor:
         return x
 
 
-def gradient_and_hessian(terms: list[TermLin], n_globals: int, n_vertices: int, with_D: bool):
-    """Assemble g_x (P,), A (P, P) and, with_D, g_D (3 N,), B (P, 3 N) dense, C0 (N, N) sparse."""
+def gradient_and_hessian(terms: list[TermLin], columns: np.ndarray, n_vertices: int, with_D: bool):
+    """Assemble, over the global columns (C,) alone, g_x (C,), A (C, C) and, with_D, g_D (3 N,), B (C, 3 N)
+    dense, C0 (N, N) sparse (the terms compute only those columns of their Jacobians)."""
+    n_globals = len(columns)
     gx = np.zeros(n_globals)
     A = np.zeros((n_globals, n_globals))
     gD = np.zeros(3 * n_vertices) if with_D else None
@@ -64,14 +66,15 @@ def gradient_and_hessian(terms: list[TermLin], n_globals: int, n_vertices: int, 
     for t in terms:
         if len(t.r) == 0:
             continue
-        if t.Jg is not None:
-            gx += t.Jg.T @ t.r
-            A += t.Jg.T @ t.Jg
+        Jg = t.globals_jacobian(columns)
+        if Jg is not None:
+            gx += Jg.T @ t.r
+            A += Jg.T @ Jg
         if with_D and t.JD is not None:
             JDT = t.JD.T
             gD += JDT @ t.r
-            if t.Jg is not None:
-                BT += JDT @ t.Jg
+            if Jg is not None:
+                BT += JDT @ Jg
             if isinstance(t.C0, np.ndarray):
                 diag += t.C0
             else:
@@ -93,16 +96,14 @@ def prepare_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np
     """The damping-independent part of solve_step (normal equations, factorisation of C, the Schur
     complement): returns step(damping) -> (dx, dD, pred), so Levenberg-Marquardt retries with a larger
     mu on the same linearisation cost only a (P_f, P_f) dense solve."""
-    gx, A, gD, BT, C0 = gradient_and_hessian(terms, n_globals, n_vertices, with_D)
     f = np.flatnonzero(free)
-    Af = A[np.ix_(f, f)]
+    gf, Af, gD, BTf, C0 = gradient_and_hessian(terms, f, n_vertices, with_D)
     dAf = np.diag(np.diag(Af))
-    gf = gx[f]
     if not with_D:
         def step(damping: float):
             dx = np.zeros(n_globals)
             dx[f] = -la.solve(Af + damping * dAf + 1e-12 * np.eye(len(f)), gf, assume_a="pos")
-            return dx, None, -float(gx @ dx)
+            return dx, None, -float(gf @ dx[f])
         return step
     n = n_vertices
     cdiag = np.asarray(C0.diagonal())
@@ -114,7 +115,6 @@ def prepare_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np
         def step(damping: float):
             return np.zeros(n_globals), dD0.reshape(n, 3).copy(), -float(gD @ dD0)
         return step
-    BTf = BT if len(f) == n_globals else BT[:, f]
     # right-hand sides per coordinate: columns [B^T_a (P_f) | g_D,a] for a = x, y, z
     rhs = np.concatenate([BTf.reshape(n, 3, -1), gD.reshape(n, 3, 1)], axis=2).reshape(n, -1)
     sol = fac.solve(rhs).reshape(n, 3, len(f) + 1)
@@ -133,6 +133,6 @@ def prepare_step(terms: list[TermLin], n_globals: int, n_vertices: int, free: np
         dx = np.zeros(n_globals)
         dx[f] = dxf
         dD = -z - Y @ dxf
-        pred = -float(gx @ dx + gD @ dD)
+        pred = -float(gf @ dxf + gD @ dD)
         return dx, dD.reshape(n, 3), pred
     return step

@@ -33,24 +33,35 @@ class TermLin:
     """One linearised term: r (M,), Jg (M, P) or None, JD csr (M, 3 N) or None, C0 csr (N, N) or its
     diagonal (N,) or None, energy (float, weighted true value), name, robust (scale, distances (M,), kept
     (M,) bool or None: False where a normal gate made the pair an outlier) of a Geman-McClure term. The
-    Jacobians are given, or computed by `jacobians() -> (Jg, JD, C0)` on first use, so that a trial state the solver rejects (or the last one, which takes no step) costs only its
-    residuals."""
+    Jacobians are given, or computed by `jacobians(columns) -> (Jg over those global columns (None: all),
+    JD, C0)` on first use, so that a trial state the solver rejects (or the last one, which takes no step)
+    costs only its residuals, and a step over some globals only their columns (`globals_jacobian`)."""
 
     def __init__(self, name: str, r: np.ndarray, Jg: np.ndarray | None = None, JD: sp.csr_matrix | None = None,
                  C0: sp.csr_matrix | np.ndarray | None = None, energy: float = 0.0,
                  robust: tuple[float, np.ndarray, np.ndarray | None] | None = None,
-                 jacobians: Callable[[], tuple] | None = None):
+                 jacobians: Callable[[np.ndarray | None], tuple] | None = None):
         self.name, self.r, self.energy, self.robust = name, r, energy, robust
-        self._blocks, self._jacobians = (Jg, JD, C0), jacobians
+        self._blocks, self._jacobians, self._columns = (Jg, JD, C0), jacobians, None
 
-    def _block(self, i: int):
+    def _block(self, i: int, columns: np.ndarray | None = None):
         if self._jacobians is not None:
-            self._blocks, self._jacobians = self._jacobians(), None
+            self._blocks, self._columns, self._jacobians = self._jacobians(columns), columns, None
         return self._blocks[i]
+
+    def globals_jacobian(self, columns: np.ndarray | None) -> np.ndarray | None:
+        """(M, C) the columns (C,) of Jg (None: all, (M, P)); a term computing its Jacobians on first use
+        computes only those columns, and can then give no others."""
+        Jg = self._block(0, columns)
+        if Jg is None or _same_columns(columns, self._columns):
+            return Jg
+        if self._columns is None:
+            return Jg[:, columns]
+        raise ValueError(f"{self.name}: Jacobian computed for other global columns")
 
     @property
     def Jg(self) -> np.ndarray | None:
-        return self._block(0)
+        return self.globals_jacobian(None)
 
     @property
     def JD(self) -> sp.csr_matrix | None:
@@ -70,6 +81,10 @@ class TermLin:
         if kept is not None:
             rho = np.where(kept, rho, sigma_units**2)
         return scale * float(rho.sum())
+
+
+def _same_columns(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    return a is b or (a is not None and b is not None and np.array_equal(a, b))
 
 
 @dataclass
@@ -112,20 +127,22 @@ def geman_mcclure(e: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     return s2 * e * e / d, (s2 / d) ** 2
 
 
-def _vertex_rows_to_jacobians(body: BodyJacobian, coef: np.ndarray, vert: np.ndarray, normal: np.ndarray):
-    """Jacobians of residuals r_m = sum_k coef[m, k] normal[m] . v[vert[m, k]] (M, K): Jg (M, P) (None without
-    body.d_globals), JD csr (M, 3 N) and its per-coordinate diagonal bound C0 (N,) (both None without
-    body.with_template)."""
+def _vertex_rows_to_jacobians(body: BodyJacobian, coef: np.ndarray, vert: np.ndarray, normal: np.ndarray,
+                              columns: np.ndarray | None = None):
+    """Jacobians of residuals r_m = sum_k coef[m, k] normal[m] . v[vert[m, k]] (M, K): Jg (M, P), or its
+    global columns (C,) (M, C) (None without body.d_globals), JD csr (M, 3 N) and its per-coordinate
+    diagonal bound C0 (N,) (both None without body.with_template)."""
     m, k = vert.shape
     n = body.d_template.shape[0]
     cn = coef[:, :, None] * normal[:, None, :]  # (M, K, 3)
     Jg = None
-    if body.d_globals is not None:
+    d_globals = body.globals_columns(columns)
+    if d_globals is not None:
         # a sparse (M, 3 N) row operator times the dense vertex Jacobians: ~2.5x faster than gathering
         # d_globals[vert] (M, K, 3, P) and contracting it with einsum
         cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
         M = sp.csr_matrix((cn.reshape(-1), cols, np.arange(0, 3 * k * m + 1, 3 * k)), shape=(m, 3 * n))
-        Jg = M @ body.d_globals.reshape(3 * n, -1)
+        Jg = M @ d_globals.reshape(3 * n, -1)
     if not body.with_template:
         return Jg, None, None
     cols = (3 * vert[:, :, None] + np.arange(3)).reshape(-1)
@@ -332,7 +349,7 @@ def joint_residuals(body: BodyJacobian, J_regressor, joints: np.ndarray, valid: 
     s = np.sqrt(weight / max(valid.sum(), 1)) / unit
     r = s * (np.asarray(Jr @ body.vertices) - joints[valid]).reshape(-1)
 
-    def jacobians():
-        d = body.d_globals
+    def jacobians(columns: np.ndarray | None = None):
+        d = body.globals_columns(columns)
         return None if d is None else s * np.asarray(Jr @ d.reshape(n, -1)).reshape(-1, d.shape[2]), None, None
     return TermLin("joints", r, energy=float(r @ r), jacobians=jacobians)
