@@ -133,6 +133,14 @@ def test_squats_cold_start(model, spec):
     assert max(errors) < 5.0, errors
 
 
+def test_runner_up_trunk_reaches_the_globals_stage(model, spec):
+    """The trunk iterations that rank the candidates hold the arms: on this random pose the lowest-energy
+    candidate after them carries the right arm 60 degrees off (3.05 mm, hands 19 mm, when only it and the
+    search's first went on), the runner-up the right arm; both go on to the globals stage, which keeps
+    the right one."""
+    assert _cold_error(model, spec, "random", np.random.default_rng(317)) < 1.5
+
+
 def test_hands_on_hips_cold_starts(family_errors):
     """Hands on hips: the palms pressed on the hips hide body surface that the scan cannot show; the
     cold start still puts the hands on the hips."""

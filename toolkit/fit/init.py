@@ -7,7 +7,7 @@
   Gauss-Newton on the joints.
 - `automatic`: no previous frame and no landmarks: the candidates of the pose search over the kinematic
   tree (toolkit.fit.pose_search: any pose, from the scan points alone) and the upright pose facing
-  either way along the scan's thinnest horizontal axis; a few globals iterations on each; the best
+  either way along the scan's thinnest horizontal axis; a few globals iterations on each; the two best
   after them and the search's first go on to the globals stage, which keeps the lower energy (both
   compared without the body-to-scan term, a convergence aid that charges body surface hidden by
   contact, a palm on the hip, as unexplained).
@@ -124,10 +124,12 @@ def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray)
     merely covered), shape beta (B,): the pose search's candidates (toolkit.fit.pose_search) and the
     two upright states, ranked by the search's own score (body on the scan, scan covered), each after
     solver.iterations_flip globals iterations (trunk and legs only, the first Geman-McClure scale,
-    solver.flip_skin_points skin points) on the `coarse` objective. Returned: the one of lowest energy after those iterations (without the
-    body-to-scan convergence aid: toolkit.fit.objective.comparable_energy) and, when another, the one
-    the search ranks first (the globals stage runs from both and keeps the lower energy); (states,
-    evaluations)."""
+    solver.flip_skin_points skin points) on the `coarse` objective. Returned: the two of lowest energy
+    after those iterations (without the body-to-scan convergence aid: toolkit.fit.objective.comparable_energy)
+    and, when another, the one the search ranks first (the globals stage runs from each and keeps the
+    lowest energy): the flip iterations hold the arms, so they rank trunks, not arms (a clothed random
+    pose: the runner-up, its right arm right and its left shoulder 46 degrees off, ends at 4.6 mm where
+    the first, its right arm turned about the bone, ends at 6.9); (states, evaluations)."""
     from toolkit.fit.pose_search import search
 
     model, s = coarse.model, coarse.s
@@ -146,8 +148,8 @@ def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray)
         states.append(c_state)
         energies.append(comparable_energy(c_terms))
         n += n_it
-    best = int(np.argmin(energies))
-    return [states[best]] + ([states[0]] if best != 0 else []), n
+    keep = dict.fromkeys([*np.argsort(energies, kind="stable")[:2].tolist(), 0])
+    return [states[k] for k in keep], n
 
 
 def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,
