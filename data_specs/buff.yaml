@@ -27,9 +27,14 @@ labels:
   3: further garments
 weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 # The all-cloth ablation labels every point cloth, so E_fit's weight field is uniform (no skin to decay
-# from): there, the paper's weight for scans that are all cloth (INRIA, l_fit = 1). With l_fit = 3 the
-# uniform pull draws the body into loose trousers (README, "Measured": 5.20 instead of 4.15 mm).
-all_cloth_weights: {fit: 1}
+# from) and bare skin too is held by E_outside and E_fit alone. With E_outside 100 times E_fit (l_fit 1) the
+# body sat below the scanner's noise on every bare part and E_fit's 5 mm scale let it stay 5-10 mm inside
+# out-of-model bare arms; here the two weigh the same and E_fit's robust scale is about the noise's
+# (all_cloth_solver): cloth within a few mm holds the body in the middle of the noise, cloth a centimetre
+# away pulls little. Out of model 4.75 -> 4.41 and 4.53 -> 4.08 mm, in model 2.78 -> 2.49 and 2.44 -> 2.08
+# (README, "Measured"); scales of 3-10 mm or weights of 30 drew the body into loose trousers.
+all_cloth_weights: {fit: 10, outside: 10}
+all_cloth_solver: {fit_sigma_m: 0.002}
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
 # solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit
 # 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41; weight 1 was better out of model, worse in model

@@ -60,6 +60,12 @@ keys:
       fit: {type: number, min: 0}
       cpl: {type: number, min: 0}
       prior: {type: number, min: 0}
+  all_cloth_solver:
+    type: dict
+    default: {}
+    doc: solver settings that replace those of `solver:` in the fusion and refinement stages of the all-cloth ablation
+    keys:
+      fit_sigma_m: {type: number, min: 0, nullable: true, doc: "E_fit's Geman-McClure scale (solver.fit_sigma_m) there"}
   refine:
     type: dict
     required: true

@@ -1,16 +1,24 @@
 """`fit --ablations all_cloth`: fusion and refinement again on the main run's registrations with every point
 cloth, into all_cloth/; the same bodies as a separate --all-cloth run, seen by eval, kept while its settings
-hold and redone (or removed) when they change."""
+hold and redone (or removed) when they change; the ablation's weights put the body on bare skin labelled
+cloth without drawing it into loose cloth."""
 
 import shutil
 
 import numpy as np
 import pytest
 
+from eval.bench.bm_fit import cloth_thickness, sample_surface
 from eval.layout import discover_methods
+from toolkit.body.model import load_model
+from toolkit.fit.frame import FrameFit
+from toolkit.fit.stages import refine_frame
+from toolkit.geometry import face_normals, vertex_normals
 from toolkit.pipeline import FitOptions, fit_path
 from toolkit.results import ResultsLayout
-from toolkit.scan import read_mesh
+from toolkit.scan import Scan, read_mesh
+from toolkit.specs import load_spec
+from toolkit.tasks import stage_settings, stage_weights
 from toolkit.tracking import invalidate
 
 pytestmark = pytest.mark.slow
@@ -77,3 +85,34 @@ def test_ablation_is_kept_while_its_settings_hold_and_redone_when_they_change(da
     ablation = layout.ablated("all_cloth")
     assert not ablation.detailed(frame).exists() and not ablation.fusion_mesh.exists()
     assert ablation.detailed(again["registered"][0]).exists()
+
+
+def test_all_cloth_weights_put_the_body_on_bare_skin_and_not_into_loose_cloth():
+    """A scan bare on head, hands, arms and feet and in cloth 3-20 mm thick elsewhere, with 1 mm noise, every
+    point labelled cloth, the body refined from 5 mm inside it: with the spec's all-cloth weights (E_outside
+    as strong as E_fit, E_fit's robust scale near the noise) the bare parts end in the middle of the noise;
+    with E_outside 100 times E_fit (E_fit's scale 5 mm) they stay over twice as far inside. The body under
+    the cloth is not drawn out into it."""
+    model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(0)
+    beta = 0.5 * rng.normal(size=model.n_betas)
+    body = model.rest_shape(beta)
+    n = vertex_normals(body, model.f)
+    bare_label, thick = cloth_thickness(model)
+    outer = body + n * thick[:, None]
+    points, face, _ = sample_surface(outer, model.f, 20000, rng)
+    normals = face_normals(outer, model.f)[face]
+    scan = Scan(points=points + normals * rng.normal(scale=0.001, size=(len(points), 1)), faces=None,
+                normals=normals)
+    inside = body - 0.005 * n
+    start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=inside,
+                     vertices=inside, faces=model.f)
+    bare, labels = bare_label == 0, np.ones(len(points), dtype=np.int64)
+    offsets = {}
+    for rule, weights, settings in (("ablation", stage_weights(spec, True), stage_settings(spec, True)),
+                                    ("outside x100", {**spec["weights"], "fit": 1}, spec["solver"])):
+        weights = {**weights, "detail": spec["refine"]["detail"]}
+        fit = refine_frame(scan, model, labels, weights, settings, start, inside, beta)
+        offsets[rule] = np.einsum("ic,ic->i", fit.vertices - body, n)  # outwards of the true body, m
+    on_bare = {rule: abs(d[bare].mean()) for rule, d in offsets.items()}
+    assert on_bare["ablation"] < 0.6e-3 and on_bare["ablation"] < 0.5 * on_bare["outside x100"], on_bare
+    assert offsets["ablation"][~bare].mean() < 1e-3 < thick[~bare].mean() / 5

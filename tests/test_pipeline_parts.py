@@ -82,10 +82,24 @@ def test_all_cloth_ablation_takes_the_spec_all_cloth_weights():
     spec = load_spec("buff")
     assert stage_weights(spec, False) == spec["weights"]
     ablation = stage_weights(spec, True)
-    assert ablation == {**spec["weights"], "fit": spec["all_cloth_weights"]["fit"]} and ablation["fit"] != 3
+    assert ablation == {**spec["weights"], **spec["all_cloth_weights"]} and ablation["fit"] != 3
+    assert ablation["outside"] == ablation["fit"] != spec["weights"]["outside"]
     ablation["skin"] = -1.0
     assert spec["weights"]["skin"] == 100  # a copy
     assert stage_weights({"weights": {"fit": 3}, "all_cloth_weights": {}}, True) == {"fit": 3}
+
+
+def test_all_cloth_ablation_takes_the_spec_all_cloth_solver_settings():
+    from toolkit.specs import load_spec
+    from toolkit.tasks import stage_settings
+
+    spec = load_spec("buff")
+    assert stage_settings(spec, False) is spec["solver"]
+    ablation = stage_settings(spec, True)
+    assert ablation == {**spec["solver"], **spec["all_cloth_solver"]}
+    assert ablation["fit_sigma_m"] != spec["solver"]["fit_sigma_m"] == 0.005
+    ablation["fit_sigma_m"] = -1.0
+    assert spec["solver"]["fit_sigma_m"] == 0.005  # a copy
 
 
 def test_fusion_start_shapes_follow_the_spec():

@@ -80,13 +80,13 @@ def test_extends_beside_and_shipped(tmp_path):
 
 def test_schema_defaults_fill_absent_keys(tmp_path):
     data = yaml.safe_load((spec_dir() / "buff.yaml").read_text())
-    for key in ("all_cloth_weights", "initialisation"):
+    for key in ("all_cloth_weights", "all_cloth_solver", "initialisation"):
         data.pop(key)
     for key in ("fit_sigma_m", "iterations_free_warm", "free_form_pose"):
         data["solver"].pop(key)
     data["solver"]["iterations_free"] = 7
     spec = load_spec(_write(tmp_path, "bare", data))
-    assert spec["all_cloth_weights"] == {} and spec["weights"]["joints"] == 0
+    assert spec["all_cloth_weights"] == {} == spec["all_cloth_solver"] and spec["weights"]["joints"] == 0
     assert spec["initialisation"] == {"landmarks": False, "smooth_s": 0}
     assert spec["solver"]["fit_sigma_m"] is None and spec["solver"]["free_form_pose"] is True
     assert spec["solver"]["iterations_free_warm"] == 7

@@ -65,6 +65,12 @@ def stage_weights(spec: dict, all_cloth: bool) -> dict:
     return weights
 
 
+def stage_settings(spec: dict, all_cloth: bool) -> dict:
+    """The solver settings of the fusion and refinement stages: the spec's `solver:`, with its
+    `all_cloth_solver` on top in the all-cloth ablation (a copy there)."""
+    return {**spec["solver"], **spec["all_cloth_solver"]} if all_cloth else spec["solver"]
+
+
 def frame_labels(layout: ResultsLayout, frame: int, scan: Scan, all_cloth: bool = False) -> np.ndarray:
     """Labels (P,) of a (cleaned) scan's points from the frame's labels file (file vertex order); every point
     cloth in the all-cloth ablation."""
@@ -298,7 +304,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mod
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(layout.fusion_scan))
-    fu = fusion_mesh_from(canon, model, fused.labels, stage_weights(spec, all_cloth), spec["solver"],
+    fu = fusion_mesh_from(canon, model, fused.labels, stage_weights(spec, all_cloth), stage_settings(spec, all_cloth),
                           fusion_start_shapes(spec["fusion"], betas))
     fu.save(layout.fusion_mesh, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
@@ -317,6 +323,7 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
     weights = stage_weights(spec, all_cloth)
     weights["skin"] *= spec["refine"]["skin_factor"]
     weights["detail"] = spec["refine"]["detail"]
+    settings = stage_settings(spec, all_cloth)
     fu = FrameFit.load(layout.fusion_mesh) if use_fusion else None
     free_pose = bool(spec["refine"]["free_pose"])
     joints = sequence_landmarks(seq, spec) if free_pose else None
@@ -333,7 +340,7 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
         labels = frame_labels(layout, frame, scan, all_cloth)
         t0 = time.perf_counter()
         given = None if joints is None else joints[seq.frame_index(frame)]
-        fit = refine_frame(scan, model, labels, weights, spec["solver"], reg, template, beta, free_pose=free_pose,
+        fit = refine_frame(scan, model, labels, weights, settings, reg, template, beta, free_pose=free_pose,
                            joints=given)
         if fu is not None:
             posed = pose_body(model, fit.pose, fit.trans, beta, template).vertices
