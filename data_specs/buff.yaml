@@ -34,7 +34,12 @@ weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 # away pulls little. Out of model 4.75 -> 4.41 and 4.53 -> 4.08 mm, in model 2.78 -> 2.49 and 2.44 -> 2.08
 # (README, "Measured"); scales of 3-10 mm or weights of 30 drew the body into loose trousers.
 all_cloth_weights: {fit: 10, outside: 10}
-all_cloth_solver: {fit_sigma_m: 0.002}
+# Out of model the ablation's fusion mesh still sat at the inner edge of the bare forearms' and hands' points,
+# 5-8 mm inside most of them (its shape, the same in every frame) beyond the 2 mm scale's reach: E_fit's scale is
+# longer on the head, forearms and hands (fit_sigma_part_m; body parts the outfits leave bare, no labels): out of
+# model 4.46 -> 3.79 and 4.08 -> 3.43 mm, in model 2.49 -> 2.28 and 2.07 -> 1.97 (README, "Measured"); the whole
+# arms at 6 mm drew the upper arms into the sleeves, 15 / 8 / 6 mm the legs into long trousers in model.
+all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms: 0.01, hands: 0.006}}
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
 # solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit
 # 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41; weight 1 was better out of model, worse in model

@@ -66,6 +66,7 @@ keys:
     doc: solver settings that replace those of `solver:` in the fusion and refinement stages of the all-cloth ablation
     keys:
       fit_sigma_m: {type: number, min: 0, nullable: true, doc: "E_fit's Geman-McClure scale (solver.fit_sigma_m) there"}
+      fit_sigma_part_m: {type: map, values: {type: number, min: 0}, doc: "E_fit's scale per body part (solver.fit_sigma_part_m) there"}
   refine:
     type: dict
     required: true
@@ -84,6 +85,7 @@ keys:
       tau_m: {type: number, min: 0, required: true, doc: E_fit weight exp(-geodesic distance to skin / tau)}
       fit_weight_floor: {type: map, values: {type: number, min: 0}, default: {}, doc: "per semantic body part, the smallest E_fit weight of its vertices however far from skin (E_fit's weight is max(exp(-d_geo / tau), this); 0 elsewhere): cloth tight on the body far from any skin (socks) then holds it, fit_sigma_m keeping loose cloth from pulling much"}
       fit_sigma_m: {type: number, min: 0, nullable: true, default: null, doc: Geman-McClure scale of E_fit (cloth farther from the body pulls little); null = squared distance}
+      fit_sigma_part_m: {type: map, values: {type: number, min: 0}, default: {}, doc: "per semantic body part, E_fit's Geman-McClure scale of its vertices (the larger of it and fit_sigma_m; fit_sigma_m elsewhere, and no effect when that is null): cloth over those parts pulls from farther"}
       skin_reverse: {type: number, min: 0, required: true, doc: weight (x l_skin) of body-to-skin-scan distances in the globals stage only (convergence aid)}
       normal_min_dot: {type: number, required: true, doc: skin correspondences whose scan and body normals have a smaller dot product count as outliers}
       cloth_normal_min_dot: {type: number, nullable: true, default: null, doc: "body vertices whose normal and their nearest cloth point's have a smaller dot product get no E_outside or E_fit (the inside of a skirt faces the legs: it is not cloth over them); null = no such test"}

@@ -11,6 +11,7 @@ import pytest
 from eval.bench.bm_fit import cloth_thickness, sample_surface
 from eval.layout import discover_methods
 from toolkit.body.model import load_model
+from toolkit.body.parts import semantic_groups
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import refine_frame
 from toolkit.geometry import face_normals, vertex_normals
@@ -116,3 +117,38 @@ def test_all_cloth_weights_put_the_body_on_bare_skin_and_not_into_loose_cloth():
     on_bare = {rule: abs(d[bare].mean()) for rule, d in offsets.items()}
     assert on_bare["ablation"] < 0.6e-3 and on_bare["ablation"] < 0.5 * on_bare["outside x100"], on_bare
     assert offsets["ablation"][~bare].mean() < 1e-3 < thick[~bare].mean() / 5
+
+
+def test_all_cloth_part_scales_bring_bare_forearms_and_hands_out_to_the_scan():
+    """Forearms and hands 7 mm thicker than the body the refinement starts from (a subject the model's shapes do
+    not fit), bare, every point labelled cloth, cloth 3-20 mm thick elsewhere, 1 mm noise: with the spec's
+    all-cloth scales (E_fit's robust scale longer on forearms and hands) they come out over a third of the way
+    to the skin; with the 2 mm scale everywhere they stay where they started. The body under the shirt and
+    trousers stays within 2 mm of where it was (the upper arms, under a sleeve next to the thicker forearm,
+    follow the forearm)."""
+    model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(1)
+    beta = 0.5 * rng.normal(size=model.n_betas)
+    body = model.rest_shape(beta)
+    n = vertex_normals(body, model.f)
+    groups = semantic_groups(model)
+    limbs = groups["forearms"] | groups["hands"]
+    bare_label, thick = cloth_thickness(model)
+    skin = body + n * (0.007 * limbs)[:, None]
+    outer = skin + n * thick[:, None]
+    points, face, _ = sample_surface(outer, model.f, 20000, rng)
+    normals = face_normals(outer, model.f)[face]
+    scan = Scan(points=points + normals * rng.normal(scale=0.001, size=(len(points), 1)), faces=None,
+                normals=normals)
+    start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=body, vertices=body,
+                     faces=model.f)
+    labels = np.ones(len(points), dtype=np.int64)
+    weights = {**stage_weights(spec, True), "detail": spec["refine"]["detail"]}
+    ablation = stage_settings(spec, True)
+    under = (bare_label > 0) & ~groups["upper_arms"]
+    inside = {}
+    for rule, settings in (("parts", ablation), ("2 mm everywhere", {**ablation, "fit_sigma_part_m": {}})):
+        fit = refine_frame(scan, model, labels, weights, settings, start, body, beta)
+        offsets = np.einsum("ic,ic->i", fit.vertices - body, n)  # outwards of the start, m
+        inside[rule] = 0.007 - offsets[limbs].mean()
+        assert offsets[under].mean() < 2e-3, (rule, offsets[under].mean())
+    assert inside["parts"] < 4.5e-3 and inside["2 mm everywhere"] > 6e-3, inside

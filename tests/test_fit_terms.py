@@ -189,6 +189,42 @@ def test_robust_fit_term_gradient_and_energy(setup):
     assert np.allclose(2 * fit.Jg.T @ fit.r, grad, rtol=1e-4, atol=1e-8 * np.abs(grad).max())
 
 
+def test_fit_term_takes_a_robust_scale_per_vertex(setup):
+    """E_fit with a scale per vertex: each vertex's Geman-McClure cost at its own scale; one scale given for
+    every vertex is the same as that scale alone."""
+    model, state, rng = setup
+    n = model.n_vertices
+    body, targets, normals, fit_w = _cloth_around(model, state, rng)
+    cloth = np.ones(n, bool)
+    sigma = np.where(rng.random(n) < 0.5, 0.002, 0.01)
+    fit = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, sigma)[1]
+    side = np.einsum("ic,ic->i", normals, body.vertices - targets)
+    inside = side <= 0
+    rho = T.geman_mcclure(side[inside] / 0.01, sigma[inside] / 0.01)[0]
+    assert np.isclose(fit.energy, (3.0 / n * fit_w[inside] * rho).sum())
+    one = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, np.full(n, 0.004))[1]
+    ref = T.cloth_terms(body, targets, normals, cloth, fit_w, 100.0, 3.0, 0.01, 0.004)[1]
+    assert np.isclose(one.energy, ref.energy) and np.allclose(one.r, ref.r)
+    assert not np.isclose(fit.energy, ref.energy)
+
+
+def test_fit_scales_per_body_part():
+    from toolkit.body.model import load_model
+    from toolkit.body.parts import semantic_groups
+    from toolkit.errors import UnderclothError
+    from toolkit.fit.objective import fit_scales
+
+    model = load_model("test")
+    groups = semantic_groups(model)
+    s = {"fit_sigma_m": 0.002, "fit_sigma_part_m": {"forearms": 0.01, "hands": 0.001}}
+    sigma = fit_scales(model, s)
+    assert np.all(sigma[groups["forearms"]] == 0.01) and np.all(sigma[groups["hands"]] == 0.002)
+    assert np.all(sigma[~groups["forearms"]] == 0.002)
+    assert fit_scales(model, {"fit_sigma_m": None, "fit_sigma_part_m": {"forearms": 0.01}}) is None
+    with pytest.raises(UnderclothError, match="fit_sigma_part_m"):
+        fit_scales(model, {"fit_sigma_m": 0.002, "fit_sigma_part_m": {"elbows": 0.01}})
+
+
 def test_globals_only_terms_leave_out_the_template_block(setup):
     model, state, rng = setup
     body = state.linearise(model, with_template=False)

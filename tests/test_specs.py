@@ -89,6 +89,7 @@ def test_schema_defaults_fill_absent_keys(tmp_path):
     assert spec["all_cloth_weights"] == {} == spec["all_cloth_solver"] and spec["weights"]["joints"] == 0
     assert spec["initialisation"] == {"landmarks": False, "smooth_s": 0}
     assert spec["solver"]["fit_sigma_m"] is None and spec["solver"]["free_form_pose"] is True
+    assert spec["solver"]["fit_sigma_part_m"] == {}
     assert spec["solver"]["iterations_free_warm"] == 7
     assert load_spec("buff")["solver"]["iterations_free_warm"] == 2
 

@@ -7,7 +7,8 @@
   in the globals stage also body vertices to the skin points (the reverse term, a convergence aid).
 - E_outside: body vertices outside the cloth-labelled scan pushed back inside.
 - E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
-  geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`).
+  geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`),
+  Geman-McClure robust at solver.fit_sigma_m, longer on the parts of solver.fit_sigma_part_m (`fit_scales`).
 - E_detail (in the refinement, l_detail = refine.detail; toolkit.fit.detail): the same vertices pulled
   along their normals by the short-scale part of their gap to the cloth, so the body takes the cloth's shape at scales shorter than
   solver.detail_smooth_m (a belly under a shirt), not its distance.
@@ -186,6 +187,17 @@ def fit_weight_floor(model: BodyModel, s: dict) -> np.ndarray:
     return model._cache[key]
 
 
+def fit_scales(model: BodyModel, s: dict) -> np.ndarray | None:
+    """(N,) E_fit's Geman-McClure scale per vertex (m): solver.fit_sigma_m, the larger of it and
+    solver.fit_sigma_part_m on those parts; None (squared distance everywhere) without fit_sigma_m; cached."""
+    if s["fit_sigma_m"] is None:
+        return None
+    key = ("fit_sigma", s["fit_sigma_m"], tuple(sorted(s["fit_sigma_part_m"].items())))
+    if key not in model._cache:
+        model._cache[key] = part_values(model, s["fit_sigma_part_m"], s["fit_sigma_m"], "fit_sigma_part_m")
+    return model._cache[key]
+
+
 def part_values(model: BodyModel, values: dict, base: float, key: str) -> np.ndarray:
     """(N,) a per-vertex setting from a per-part mapping of the spec (solver.`key`): values[group] on the
     model's semantic groups (the larger of it and base), base elsewhere."""
@@ -291,11 +303,12 @@ def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np
             full[vertex_ids[skin_v]] = True
         d_geo = skin_distance(obj, full)
     if cloth_on:
-        fit_w = cloth_weights(obj, d_geo)
-        fit_w = fit_w if vertex_ids is None else fit_w[vertex_ids]
+        fit_w, fit_sigma = cloth_weights(obj, d_geo), fit_scales(obj.model, s)
+        if vertex_ids is not None:
+            fit_w = fit_w[vertex_ids]
+            fit_sigma = None if fit_sigma is None else fit_sigma[vertex_ids]
         out.extend(T.cloth_terms(body, targets, normals, near & ~obj.scan_is_skin[idx], fit_w,
-                                 w["outside"], w["fit"], unit, s["fit_sigma_m"], body_normals,
-                                 s["cloth_normal_min_dot"]))
+                                 w["outside"], w["fit"], unit, fit_sigma, body_normals, s["cloth_normal_min_dot"]))
     if detail_on:
         under = near & ~obj.scan_is_skin[idx] & (d_geo > s["detail_skin_m"])
         if s["cloth_normal_min_dot"] is not None:

@@ -120,7 +120,7 @@ class BodyState:
                              with_globals=with_globals, with_template=with_template)
 
 
-def geman_mcclure(e: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+def geman_mcclure(e: np.ndarray, sigma: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Scaled Geman-McClure rho(e) = sigma^2 e^2 / (sigma^2 + e^2) (~ e^2 near 0) and its IRLS weight rho'(e) / 2e."""
     s2 = sigma * sigma
     d = s2 + e * e
@@ -242,14 +242,15 @@ def vertex_plane_residuals(body: BodyJacobian, name: str, idx: np.ndarray, targe
 
 def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cloth: np.ndarray,
                 fit_w: np.ndarray, w_outside: float, w_fit: float, unit: float,
-                fit_sigma: float | None = None, body_normals: np.ndarray | None = None,
+                fit_sigma: float | np.ndarray | None = None, body_normals: np.ndarray | None = None,
                 min_dot: float | None = None) -> tuple[TermLin, TermLin]:
     """E_outside and E_fit over body vertices whose closest scan point (targets (N, 3), normals (N, 3))
     is cloth (N,) bool: outside (normal side) vertices get w_outside / N d^2, inside ones
     w_fit / N fit_w (N,) rho(d), d the distance to the scan's tangent plane, rho(d) = d^2 or, with
-    fit_sigma (metres), Geman-McClure (IRLS), so that cloth far from the body pulls little. With
-    body_normals (N, 3) posed unit normals and min_dot, vertices facing away from their cloth point's
-    normal (dot <= min_dot: the cloth's inside, e.g. a skirt seen from the legs) get neither term."""
+    fit_sigma (metres; one scale or (N,) per vertex), Geman-McClure (IRLS), so that cloth far from the
+    body pulls little. With body_normals (N, 3) posed unit normals and min_dot, vertices facing away from
+    their cloth point's normal (dot <= min_dot: the cloth's inside, e.g. a skirt seen from the legs) get
+    neither term."""
     n = len(targets)
     v = body.vertices
     if body_normals is not None and min_dot is not None:
@@ -262,7 +263,7 @@ def cloth_terms(body: BodyJacobian, targets: np.ndarray, normals: np.ndarray, cl
         ww = w[idx] / n
         rho, irls = d[idx] ** 2, np.ones(len(idx))
         if name == "fit" and fit_sigma is not None:
-            rho, irls = geman_mcclure(d[idx], fit_sigma / unit)
+            rho, irls = geman_mcclure(d[idx], np.broadcast_to(fit_sigma, (n,))[idx] / unit)
         lin = vertex_plane_residuals(body, name, idx, targets[idx], normals[idx], np.sqrt(ww * irls) / unit,
                                      float((ww * rho).sum()))
         terms.append(lin)
