@@ -5,6 +5,7 @@ import copy
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from eval.bench.bm_fit import point_distances, sample_surface, synthetic_frame
 from toolkit.body.lbs import pose_body
@@ -62,6 +63,31 @@ def test_warm_start_and_save_load(model, tmp_path):
     assert back.energies == pytest.approx(again.energies) and back.iterations == again.iterations
     V, F = read_mesh(path.with_suffix(".ply"))
     assert np.allclose(V, again.vertices * 1000, atol=1e-2) and (F == model.f).all()
+
+
+def test_warm_start_does_not_carry_pose_taken_up_by_the_template(model):
+    """Tracking drift (issue 13): a previous fit whose T_Est holds part of the pose (the left arm bent 0.3 rad
+    in the template, the shoulder's rotation short by as much) explains the scan as well as the right one;
+    a warm start from it starts from T(beta), so the shoulder's rotation comes back (it stayed 0.24 rad off
+    when the template was carried)."""
+    frame = synthetic_frame(model, np.random.default_rng(4), 4000)
+    first = register_frame(frame.scan, model, W, S)
+    j = model.joint_names.index("left_shoulder")
+    bend = np.zeros((model.n_joints, 3))
+    bend[j, 2] = 0.3
+    bent = pose_body(model, bend, None, first.beta, first.T_Est).vertices
+    pose = first.pose.copy()
+    pose[j] = (Rotation.from_rotvec(first.pose[j]) * Rotation.from_rotvec(bend[j]).inv()).as_rotvec()
+    posed = pose_body(model, pose, first.trans, first.beta, bent).vertices
+    assert point_distances(frame.body, posed, model.f).mean() < 2e-3  # the bent template explains the scan
+    previous = FrameFit(pose=pose, trans=first.trans, beta=first.beta, T_Est=bent, vertices=posed, faces=model.f)
+    again = register_frame(frame.scan, model, W, S, previous=previous)
+
+    def off(p):
+        return (Rotation.from_rotvec(p[j]) * Rotation.from_rotvec(frame.pose[j]).inv()).magnitude()
+
+    assert off(pose) > 0.2 and off(first.pose) < 0.1
+    assert off(again.pose) < 0.1
 
 
 def test_fusion_mesh_fits_shape_in_the_zero_pose(model):

@@ -1,7 +1,8 @@
 """A frame's first state: every way the fit of a scan finds where to start from.
 
-- `warm_state`: a previous fit's pose, translation, beta and T_Est (the previous frame of a sequence, or
-  the registration's pose with the fusion shape T_Fu for the refinement).
+- `warm_state`: a previous fit's pose, translation and beta with a given template: for stage 1 the
+  previous frame's fit with T_Est reset to T(beta) (`registration_start`), for the refinement the
+  registration's pose with the fusion shape T_Fu.
 - `rest_state`: the zero pose at the origin (the fusion mesh, fitted to the canonical fusion scan).
 - `from_joints`: given 3-D landmarks (init_joints.npz; the INRIA protocol): root by Procrustes, then
   Gauss-Newton on the joints.
@@ -156,12 +157,19 @@ def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,
                        joints: np.ndarray | None) -> tuple[list[T.BodyState], Objective, bool, int]:
     """Stage 1's first states of a frame: from given joints when there are any, else from the previous
     frame's fit, else automatic (aligned with every point skin first when some are cloth). Returns (states,
-    the objective of the first globals sub-stages, warm: whether the state is a previous fit's, evaluations)."""
+    the objective of the first globals sub-stages, warm: whether the state is a previous fit's, evaluations).
+
+    From a previous fit only its pose, translation and beta are taken; T_Est starts again at T(beta). A
+    free-form template can take up part of the pose (an arm bent in T_Est with the shoulder's rotation short
+    by as much explains the scan as well), and a template carried from frame to frame hands what it took
+    up on and adds to it along the chain of warm starts: on a 120-frame sequence the detailed error rose
+    within every chunk and from key frame to key frame (README, "Tracking large motions")."""
     model = obj.model
     if joints is not None:
         return [from_joints(obj, rest_state(model), joints)], obj, False, 0
     if previous is not None:
-        return [warm_state(model, previous.pose, previous.trans, previous.beta, previous.T_Est)], obj, True, 0
+        beta = previous.beta
+        return [warm_state(model, previous.pose, previous.trans, beta, model.rest_shape(beta))], obj, True, 0
     coarse = all_skin_objective(obj, scan) if obj.any_cloth else obj
     starts, n = automatic(coarse, scan, np.zeros(model.n_betas), obj.scan_is_skin)
     return starts, coarse, False, n
