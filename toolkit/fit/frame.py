@@ -31,6 +31,8 @@ from toolkit.scan import write_ply
 
 log = logging.getLogger(__name__)
 
+SETTLE_DAMPING = 0.1
+
 
 @dataclass
 class FrameFit:
@@ -81,7 +83,7 @@ class FrameFit:
 
 
 def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: list[float], with_D: bool,
-             free: np.ndarray, n_vertices: int):
+             free: np.ndarray, n_vertices: int, settle: bool = False):
     """Levenberg-Marquardt iterations, correspondences recomputed by evaluate(state, sigma) -> (terms,
     energy) every time: (state, energy, terms, evaluations). The terms compute their Jacobians when a step
     is prepared from them, so rejected trials and the final state cost only their residuals.
@@ -89,7 +91,13 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
     Iteration k uses the Geman-McClure scale sigmas[min(k, len - 1)]; a trial state is scored with the next
     iteration's scale (the current state is re-scored from its stored distances, no new query). A trial
     that raises the energy is retried with ten times the damping, or, when no global is free (the
-    damping acts on the globals only), with the template step halved."""
+    damping acts on the globals only), with the template step halved.
+
+    settle (the iterations that rank a cold start's candidates): a fit that has settled into the noise of its
+    correspondences stops trying. A trial that raises the energy although its linearisation predicted a
+    decrease under solver.tolerance ends the iterations at the final scale (more damping only shortens the
+    step further), and a rejected trial is retried with at least SETTLE_DAMPING (below it the damped step
+    hardly differs from the rejected one): most of the candidates' rejected trials were these."""
     mu = obj.s["damping"]
     unit = obj.unit
 
@@ -116,7 +124,9 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
             done += 1
             if t_energy <= energy_next or pred <= 1e-12 * max(energy, 1e-30):
                 break
-            mu *= 10.0
+            if settle and pred < obj.s["tolerance"] * energy_next and sigma_of(it + 1) == sigmas[-1]:
+                break
+            mu = max(mu * 10.0, SETTLE_DAMPING) if settle else mu * 10.0
         if t_energy > energy_next:
             break
         rel = (energy_next - t_energy) / max(energy_next, 1e-30)

@@ -125,12 +125,13 @@ def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray)
     merely covered), shape beta (B,): the pose search's candidates (toolkit.fit.pose_search) and the
     two upright states, ranked by the search's own score (body on the scan, scan covered), each after
     solver.iterations_flip globals iterations (trunk and legs only, the first Geman-McClure scale,
-    solver.flip_skin_points skin points) on the `coarse` objective. Returned: the two of lowest energy
-    after those iterations (without the body-to-scan convergence aid: toolkit.fit.objective.comparable_energy)
-    and, when another, the one the search ranks first (the globals stage runs from each and keeps the
-    lowest energy): the flip iterations hold the arms, so they rank trunks, not arms (a clothed random
-    pose: the runner-up, its right arm right and its left shoulder 46 degrees off, ends at 4.6 mm where
-    the first, its right arm turned about the bone, ends at 6.9); (states, evaluations)."""
+    solver.flip_skin_points skin points, stopping once settled: toolkit.fit.frame.iterate) on the
+    `coarse` objective. Returned: the two of lowest energy after those iterations (without the
+    body-to-scan convergence aid: toolkit.fit.objective.comparable_energy) and, when another, the one
+    the search ranks first (the globals stage runs from each and keeps the lowest energy): the flip
+    iterations hold the arms, so they rank trunks, not arms (a clothed random pose: the runner-up, its
+    right arm right and its left shoulder 46 degrees off, ends at 4.6 mm where the first, its right arm
+    turned about the bone, ends at 6.9); (states, evaluations)."""
     from toolkit.fit.pose_search import search
 
     model, s = coarse.model, coarse.s
@@ -145,7 +146,7 @@ def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray)
     for cand in ranked:
         c_state, _, c_terms, n_it = iterate(coarse, flip_eval, cand, s["iterations_flip"],
                                             [float(s["sigma_m"][0])], False, trunk_free,
-                                            coarse.proxy.model.n_vertices)
+                                            coarse.proxy.model.n_vertices, settle=True)
         states.append(c_state)
         energies.append(comparable_energy(c_terms))
         n += n_it

@@ -1,0 +1,50 @@
+"""The Levenberg-Marquardt loop (toolkit.fit.frame.iterate) on a small energy of its own: a settled fit stops
+trying (the cold start's `settle`), and a fit with nothing to settle is the same with or without it."""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from toolkit.fit import terms as T
+from toolkit.fit.frame import iterate
+
+SETTINGS = {"damping": 1e-3, "max_rotation_step": 3.0, "tolerance": 1e-3}
+TARGET = np.array([0.02, -0.01, 0.03, 0.01, 0.0, -0.02, 0.1, 0.05, -0.05, 0.3])
+
+
+def _energy(base: float, moved_cost: float, start: np.ndarray):
+    """evaluate(state, sigma) of |x - TARGET|^2 + base, plus moved_cost anywhere but at `start`: a state
+    settled into the noise of its correspondences when moved_cost exceeds what a step can gain."""
+
+    def evaluate(state, sigma):
+        x = state.globals_vector()
+        r = x - TARGET
+        e = float(r @ r) + base + moved_cost * float(np.abs(x - start).max() > 0)
+        return [T.TermLin("fake", r, np.eye(len(x)), energy=e)], e
+    return evaluate
+
+
+def _run(evaluate, settle: bool):
+    state = T.BodyState(np.zeros((2, 3)), np.zeros(3), np.zeros(1), np.zeros((1, 3)))
+    free = np.ones(state.globals_vector().size, dtype=bool)
+    obj = SimpleNamespace(s=SETTINGS, unit=1.0)
+    return iterate(obj, evaluate, state, 4, [0.03], False, free, 1, settle=settle)
+
+
+def test_a_settled_fit_stops_after_one_rejected_trial():
+    """Every move costs more than it gains and the model predicts a gain under the tolerance: without settle
+    the loop tries six ever more damped steps, with it one; both keep the start."""
+    gain = float(TARGET @ TARGET)
+    evaluate = _energy(base=1e4 * gain, moved_cost=2 * gain, start=np.zeros(10))
+    plain, settled = _run(evaluate, False), _run(evaluate, True)
+    assert plain[3] == 7 and settled[3] == 2
+    assert np.all(settled[0].globals_vector() == 0) and settled[1] == plain[1]
+
+
+def test_a_fit_with_nothing_to_settle_is_unchanged():
+    """A smooth energy: no trial is rejected, so settle changes nothing."""
+    evaluate = _energy(base=1.0, moved_cost=0.0, start=np.zeros(10))
+    plain, settled = _run(evaluate, False), _run(evaluate, True)
+    assert plain[3] == settled[3] and plain[1] == settled[1]
+    assert np.array_equal(plain[0].globals_vector(), settled[0].globals_vector())
+    assert plain[1] < 1.0 + 1e-6
