@@ -1,9 +1,11 @@
 """The Levenberg-Marquardt loop (toolkit.fit.frame.iterate) on a small energy of its own: a settled fit stops
-trying (the cold start's `settle`), and a fit with nothing to settle is the same with or without it."""
+trying (the cold start's `settle`), and a fit with nothing to settle is the same with or without it; and
+which of the globals stage's fits settle."""
 
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from toolkit.fit import terms as T
 from toolkit.fit.frame import iterate
@@ -48,3 +50,31 @@ def test_a_fit_with_nothing_to_settle_is_unchanged():
     assert plain[3] == settled[3] and plain[1] == settled[1]
     assert np.array_equal(plain[0].globals_vector(), settled[0].globals_vector())
     assert plain[1] < 1.0 + 1e-6
+
+
+def test_only_a_cold_start_pose_fit_settles(monkeypatch):
+    """globals_stages settles every sub-stage of a cold start's pose fit; a warm start and the fusion mesh's
+    shape fit (pose held) iterate as before."""
+    from eval.bench.bm_fit import synthetic_frame
+    from toolkit.body.model import MODELS_DIR, load_model
+    from toolkit.fit import frame
+    from toolkit.fit.init import rest_state
+    from toolkit.fit.objective import objective
+    from toolkit.specs import load_spec
+
+    if not (MODELS_DIR / "test.npz").exists():
+        pytest.skip("shipped test model not built")
+    model, spec = load_model("test"), load_spec("buff")
+    scan = synthetic_frame(model, np.random.default_rng(0), 500).scan
+    calls = []
+
+    def recording(obj, evaluate, state, *args, settle=False):
+        calls.append(settle)
+        return state, 0.0, [], 1
+    monkeypatch.setattr(frame, "iterate", recording)
+    skin = np.ones(scan.n_points, dtype=bool)
+    for hold_pose, warm in ((False, False), (False, True), (True, False)):
+        obj = objective(scan, model, skin, spec["weights"], spec["solver"], hold_pose=hold_pose, hold_beta=False)
+        calls.clear()
+        frame.globals_stages(obj, obj, rest_state(model), warm)
+        assert calls and all(c == (not warm and not hold_pose) for c in calls)

@@ -93,11 +93,12 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
     that raises the energy is retried with ten times the damping, or, when no global is free (the
     damping acts on the globals only), with the template step halved.
 
-    settle (the iterations that rank a cold start's candidates): a fit that has settled into the noise of its
-    correspondences stops trying. A trial that raises the energy although its linearisation predicted a
-    decrease under solver.tolerance ends the iterations at the final scale (more damping only shortens the
-    step further), and a rejected trial is retried with at least SETTLE_DAMPING (below it the damped step
-    hardly differs from the rejected one): most of the candidates' rejected trials were these."""
+    settle (a cold start's iterations: those that rank its candidates and its globals stage): a fit that
+    has settled into the noise of its correspondences stops trying. A trial that raises the energy
+    although its linearisation predicted a decrease under solver.tolerance ends the iterations at the
+    final scale (more damping only shortens the step further), and a rejected trial is retried with at
+    least SETTLE_DAMPING (below it the damped step hardly differs from the rejected one): most of the
+    rejected trials of a cold start were these."""
     mu = obj.s["damping"]
     unit = obj.unit
 
@@ -169,8 +170,9 @@ def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
 
     Not warm (a first state found for this scan): one sub-stage per solver.pose_depth_stages depth on the
     `coarse` objective, the first with the Geman-McClure scale annealed over solver.sigma_m, then the full
-    objective with every joint if coarse is another one. Warm (a previous fit's state): the full objective,
-    every joint, the final scale. Nothing when no global is free."""
+    objective with every joint if coarse is another one; with the pose free (not the fusion mesh's shape
+    fit), each stops once settled (`iterate`). Warm (a previous fit's state): the full objective, every
+    joint, the final scale. Nothing when no global is free."""
     s, model = obj.s, obj.model
     sig = [float(x) for x in s["sigma_m"]]
     depth = joint_depth(model.parents)
@@ -185,7 +187,7 @@ def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
         free[:3 * model.n_joints] &= np.repeat(depth <= max_depth, 3)
         state, _, terms, n_it = iterate(o, partial(evaluate_proxy, o, n_skin=int(s["globals_skin_points"])), state,
                                         s["iterations_globals"], sig if (k == 0 and not warm) else sig[-1:], False,
-                                        free, obj.proxy.model.n_vertices)
+                                        free, obj.proxy.model.n_vertices, settle=not (warm or obj.hold_pose))
         energy = comparable_energy(terms)
         n += n_it
     return state, energy, n
