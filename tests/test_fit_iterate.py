@@ -52,29 +52,28 @@ def test_a_fit_with_nothing_to_settle_is_unchanged():
     assert plain[1] < 1.0 + 1e-6
 
 
-def test_only_a_cold_start_pose_fit_settles(monkeypatch):
-    """globals_stages settles every sub-stage of a cold start's pose fit; a warm start and the fusion mesh's
-    shape fit (pose held) iterate as before."""
+def test_only_an_automatic_cold_start_settles_its_globals_stage(monkeypatch):
+    """The globals stage settles from an automatic cold start; from given joints, warm started, and in the
+    fusion mesh's fit it iterates as before."""
     from eval.bench.bm_fit import synthetic_frame
     from toolkit.body.model import MODELS_DIR, load_model
     from toolkit.fit import frame
-    from toolkit.fit.init import rest_state
-    from toolkit.fit.objective import objective
+    from toolkit.fit.stages import fit_fusion_mesh, register_frame
     from toolkit.specs import load_spec
 
     if not (MODELS_DIR / "test.npz").exists():
         pytest.skip("shipped test model not built")
     model, spec = load_model("test"), load_spec("buff")
-    scan = synthetic_frame(model, np.random.default_rng(0), 500).scan
+    W, S = spec["weights"], dict(spec["solver"], iterations_free=0)
+    scan = synthetic_frame(model, np.random.default_rng(0), 1500).scan
     calls = []
 
-    def recording(obj, evaluate, state, *args, settle=False):
+    def recording(obj, coarse, state, warm, settle=False):
         calls.append(settle)
-        return state, 0.0, [], 1
-    monkeypatch.setattr(frame, "iterate", recording)
-    skin = np.ones(scan.n_points, dtype=bool)
-    for hold_pose, warm in ((False, False), (False, True), (True, False)):
-        obj = objective(scan, model, skin, spec["weights"], spec["solver"], hold_pose=hold_pose, hold_beta=False)
-        calls.clear()
-        frame.globals_stages(obj, obj, rest_state(model), warm)
-        assert calls and all(c == (not warm and not hold_pose) for c in calls)
+        return state, 0.0, 1
+    monkeypatch.setattr(frame, "globals_stages", recording)
+    cold = register_frame(scan, model, W, S)
+    register_frame(scan, model, W, S, joints=model.rest_joints())
+    register_frame(scan, model, W, S, previous=cold)
+    fit_fusion_mesh(scan, model, np.zeros(scan.n_points, dtype=int), W, S, beta=np.zeros(model.n_betas))
+    assert calls[0] and not any(calls[-3:]) and len(set(calls[:-3])) == 1

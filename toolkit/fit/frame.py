@@ -93,7 +93,7 @@ def iterate(obj: Objective, evaluate, state: T.BodyState, n_iter: int, sigmas: l
     that raises the energy is retried with ten times the damping, or, when no global is free (the
     damping acts on the globals only), with the template step halved.
 
-    settle (a cold start's iterations: those that rank its candidates and its globals stage): a fit that
+    settle (an automatic cold start's iterations: those ranking its candidates, its globals stage): a fit that
     has settled into the noise of its correspondences stops trying. A trial that raises the energy
     although its linearisation predicted a decrease under solver.tolerance ends the iterations at the
     final scale (more damping only shortens the step further), and a rejected trial is retried with at
@@ -163,16 +163,16 @@ class Clock:
         return {**self.parts, "total": time.perf_counter() - self.start, "cpu": time.process_time() - self.cpu_start}
 
 
-def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
-                   warm: bool) -> tuple[T.BodyState, float, int]:
+def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState, warm: bool,
+                   settle: bool = False) -> tuple[T.BodyState, float, int]:
     """The globals stage (pose, translation, beta; T_Est fixed) on the proxy vertices: (state, energy of
     its last sub-stage without the reverse term (objective.comparable_energy; inf without any), evaluations).
 
     Not warm (a first state found for this scan): one sub-stage per solver.pose_depth_stages depth on the
     `coarse` objective, the first with the Geman-McClure scale annealed over solver.sigma_m, then the full
-    objective with every joint if coarse is another one; with the pose free (not the fusion mesh's shape
-    fit), each stops once settled (`iterate`). Warm (a previous fit's state): the full objective, every
-    joint, the final scale. Nothing when no global is free."""
+    objective with every joint if coarse is another one. Warm (a previous fit's state): the full objective,
+    every joint, the final scale. Nothing when no global is free. settle: every sub-stage stops once settled
+    (`iterate`; the automatic cold start's)."""
     s, model = obj.s, obj.model
     sig = [float(x) for x in s["sigma_m"]]
     depth = joint_depth(model.parents)
@@ -187,7 +187,7 @@ def globals_stages(obj: Objective, coarse: Objective, state: T.BodyState,
         free[:3 * model.n_joints] &= np.repeat(depth <= max_depth, 3)
         state, _, terms, n_it = iterate(o, partial(evaluate_proxy, o, n_skin=int(s["globals_skin_points"])), state,
                                         s["iterations_globals"], sig if (k == 0 and not warm) else sig[-1:], False,
-                                        free, obj.proxy.model.n_vertices, settle=not (warm or obj.hold_pose))
+                                        free, obj.proxy.model.n_vertices, settle=settle)
         energy = comparable_energy(terms)
         n += n_it
     return state, energy, n
@@ -208,13 +208,13 @@ def free_form_stage(obj: Objective, state: T.BodyState, warm: bool) -> tuple[T.B
 
 
 def solve(obj: Objective, coarse: Objective, starts: list[T.BodyState], warm: bool, clock: Clock,
-          evaluations: int = 0) -> FrameFit:
+          evaluations: int = 0, settle: bool = False) -> FrameFit:
     """Both stages from first states `starts` (`evaluations` spent finding them), timed by `clock`: the
-    globals stage from each, the free-form stage from the one whose globals end with the lowest energy;
-    the FrameFit."""
+    globals stage from each (settle: `globals_stages`), the free-form stage from the one whose globals end
+    with the lowest energy; the FrameFit."""
     n_globals, best = 0, None
     for start in starts:
-        state, energy, n = globals_stages(obj, coarse, start, warm)
+        state, energy, n = globals_stages(obj, coarse, start, warm, settle)
         n_globals += n
         if best is None or energy < best[1]:
             best = (state, energy)

@@ -35,7 +35,8 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
         clock.lap("setup")
         starts, coarse, warm, n = registration_start(obj, scan, previous, joints)
         clock.lap("init")
-        return solve(obj, coarse, starts, warm, clock, n)
+        # the automatic start's globals stage settles (toolkit.fit.frame.iterate), one from given joints does not
+        return solve(obj, coarse, starts, warm, clock, n, settle=not warm and joints is None)
 
 
 def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
