@@ -28,12 +28,13 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
 
 
 def _finish(fig, ax, path, xlabel: str, ylabel: str, title: str) -> Path:
-    """Label, grid and legend a line plot's axes, then save it."""
+    """Label, grid and legend a line plot's axes (the legend beside them, where it hides no line), then
+    save it."""
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     return save_figure(fig, path)
 
 
