@@ -169,8 +169,8 @@ def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,
     if joints is not None:
         return [from_joints(obj, rest_state(model), joints)], obj, False, 0
     if previous is not None:
-        beta = previous.beta
-        return [warm_state(model, previous.pose, previous.trans, beta, model.rest_shape(beta))], obj, True, 0
+        return [warm_state(model, previous.pose, previous.trans, previous.beta, model.rest_shape(previous.beta))], \
+            obj, True, 0
     coarse = all_skin_objective(obj, scan) if obj.any_cloth else obj
     starts, n = automatic(coarse, scan, np.zeros(model.n_betas), obj.scan_is_skin)
     return starts, coarse, False, n

@@ -180,27 +180,25 @@ def cloth_weights(obj: Objective, d_geo: np.ndarray) -> np.ndarray:
 
 
 def fit_weight_floor(model: BodyModel, s: dict) -> np.ndarray:
-    """(N,) the smallest E_fit weight per vertex (solver.fit_weight_floor per body part, 0 elsewhere), cached."""
-    key = ("fit_floor", tuple(sorted(s["fit_weight_floor"].items())))
-    if key not in model._cache:
-        model._cache[key] = part_values(model, s["fit_weight_floor"], 0.0, "fit_weight_floor")
-    return model._cache[key]
+    """(N,) the smallest E_fit weight per vertex (solver.fit_weight_floor per body part, 0 elsewhere)."""
+    return part_values(model, s["fit_weight_floor"], 0.0, "fit_weight_floor")
 
 
 def fit_scales(model: BodyModel, s: dict) -> np.ndarray | None:
     """(N,) E_fit's Geman-McClure scale per vertex (m): solver.fit_sigma_m, the larger of it and
-    solver.fit_sigma_part_m on those parts; None (squared distance everywhere) without fit_sigma_m; cached."""
+    solver.fit_sigma_part_m on those parts; None (squared distance everywhere) without fit_sigma_m."""
     if s["fit_sigma_m"] is None:
         return None
-    key = ("fit_sigma", s["fit_sigma_m"], tuple(sorted(s["fit_sigma_part_m"].items())))
-    if key not in model._cache:
-        model._cache[key] = part_values(model, s["fit_sigma_part_m"], s["fit_sigma_m"], "fit_sigma_part_m")
-    return model._cache[key]
+    return part_values(model, s["fit_sigma_part_m"], s["fit_sigma_m"], "fit_sigma_part_m")
 
 
 def part_values(model: BodyModel, values: dict, base: float, key: str) -> np.ndarray:
     """(N,) a per-vertex setting from a per-part mapping of the spec (solver.`key`): values[group] on the
-    model's semantic groups (the larger of it and base), base elsewhere."""
+    model's semantic groups (the larger of it and base), base elsewhere; cached per model and setting (read
+    only)."""
+    cache_key = ("part_values", key, float(base), tuple(sorted(values.items())))
+    if cache_key in model._cache:
+        return model._cache[cache_key]
     groups = semantic_groups(model)
     out = np.full(model.n_vertices, float(base))
     for name, v in values.items():
@@ -208,6 +206,7 @@ def part_values(model: BodyModel, values: dict, base: float, key: str) -> np.nda
             raise UnderclothError(f"data spec solver.{key}: unknown body part '{name}'; "
                                   f"use one of {sorted(groups)}")
         out[groups[name]] = np.maximum(out[groups[name]], float(v))
+    model._cache[cache_key] = out
     return out
 
 
