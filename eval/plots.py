@@ -64,10 +64,14 @@ def plot_landmark_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], path:
 
 
 def plot_landmark_frames(series: dict[str, tuple[list[int], np.ndarray]], path: str | Path, title: str = "") -> Path:
-    """Per-frame average landmark error (mm) against frame index, one line per method; series[method] = (frames, errors)."""
+    """Per-frame average landmark error (mm) against frame index, one line per method through the frames it
+    has an error for (markers on each when there are few); series[method] = (frames, errors)."""
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for name, (frames, err) in series.items():
-        ax.plot(frames, err, label=f"{name} ({np.nanmean(err):.1f} mm)" if np.isfinite(err).any() else name)
+        err = np.asarray(err, dtype=float)
+        ok = np.isfinite(err)
+        ax.plot(np.asarray(frames)[ok], err[ok], marker="o" if ok.sum() < 40 else None, ms=3,
+                label=f"{name} ({err[ok].mean():.1f} mm)" if ok.any() else name)
     ax.set_ylim(bottom=0)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     return _finish(fig, ax, path, "frame", "average landmark error (mm)", title)

@@ -58,3 +58,18 @@ def test_heatmap_figure(tmp_path, sphere):
                        tmp_path / "hm.png", title="s q")
     img = read_png(p)
     assert img.shape[1] > img.shape[0] * 0.6
+
+
+def test_landmark_frames_draw_frames_measured_apart(tmp_path):
+    """Landmark errors measured on every third frame (NaN between, as eval gives them) are drawn as a line
+    through those frames, not left as isolated points that draw nothing: the method's colour covers many
+    more pixels than the legend's sample alone (a series with no finite value)."""
+    frames = list(range(30))
+    sparse = np.full(30, np.nan)
+    sparse[1::3] = np.linspace(10.0, 30.0, 10)
+
+    def blue_pixels(err, name):
+        img = read_png(plot_landmark_frames({"a": (frames, err)}, tmp_path / name))[..., :3]
+        return int((np.abs(img - np.array([0.12, 0.47, 0.71])).max(axis=2) < 0.08).sum())
+
+    assert blue_pixels(sparse, "sparse.png") > 3 * blue_pixels(np.full(30, np.nan), "none.png")
