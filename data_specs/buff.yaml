@@ -33,13 +33,22 @@ weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 # (all_cloth_solver): cloth within a few mm holds the body in the middle of the noise, cloth a centimetre
 # away pulls little. Out of model 4.75 -> 4.41 and 4.53 -> 4.08 mm, in model 2.78 -> 2.49 and 2.44 -> 2.08
 # (README, "Measured"); scales of 3-10 mm or weights of 30 drew the body into loose trousers.
-all_cloth_weights: {fit: 10, outside: 10}
+# detail: E_detail in the ablation's fusion mesh too (and refine.detail's 0.5 in its refinement): the fusion
+# mesh takes the cloth's short-scale shape (out-of-model bellies, muscles), the refinement keeps it
+# (refine_cpl_template below).
+all_cloth_weights: {fit: 10, outside: 10, detail: 0.5}
 # Out of model the ablation's fusion mesh still sat at the inner edge of the bare forearms' and hands' points,
 # 5-8 mm inside most of them (its shape, the same in every frame) beyond the 2 mm scale's reach: E_fit's scale is
 # longer on the head, forearms and hands (fit_sigma_part_m; body parts the outfits leave bare, no labels): out of
 # model 4.46 -> 3.79 and 4.08 -> 3.43 mm, in model 2.49 -> 2.28 and 2.07 -> 1.97 (README, "Measured"); the whole
 # arms at 6 mm drew the upper arms into the sleeves, 15 / 8 / 6 mm the legs into long trousers in model.
-all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms: 0.01, hands: 0.006}}
+# refine_cpl_template: with no skin to hold it, the refinement coupled to M(beta, 0) let the fusion mesh's
+# personal shape sink back into the model's; it is coupled to the fusion mesh instead. detail_tight_m: no skin
+# to keep E_detail off the fast-changing gap at cuffs, collars and waistbands; vertices with a smooth gap
+# under 5 mm stand for skin there. With E_detail in the fusion: out of model 3.67 -> 3.46 and 3.40 -> 3.33 mm,
+# in model 2.45 -> 2.17 and 2.02 -> 2.00 (README, "Measured").
+all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms: 0.01, hands: 0.006},
+                   refine_cpl_template: true, detail_tight_m: 0.005}
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
 # solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit
 # 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41; weight 1 was better out of model, worse in model

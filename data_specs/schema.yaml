@@ -60,6 +60,7 @@ keys:
       fit: {type: number, min: 0}
       cpl: {type: number, min: 0}
       prior: {type: number, min: 0}
+      detail: {type: number, min: 0, doc: "E_detail's weight (toolkit.fit.detail) in the ablation's fusion mesh and refinement (instead of refine.detail there; the method's fusion has none)"}
   all_cloth_solver:
     type: dict
     default: {}
@@ -67,6 +68,9 @@ keys:
     keys:
       fit_sigma_m: {type: number, min: 0, nullable: true, doc: "E_fit's Geman-McClure scale (solver.fit_sigma_m) there"}
       fit_sigma_part_m: {type: map, values: {type: number, min: 0}, doc: "E_fit's scale per body part (solver.fit_sigma_part_m) there"}
+      cpl_part_factor: {type: map, values: {type: number, min: 0}, doc: "E_cpl's multiplier per body part (solver.cpl_part_factor) there"}
+      refine_cpl_template: {type: bool, doc: "the refinement's E_cpl against the fusion mesh (solver.refine_cpl_template) there"}
+      detail_tight_m: {type: number, min: 0, nullable: true, doc: "E_detail's band by tight cloth (solver.detail_tight_m) there"}
   refine:
     type: dict
     required: true
@@ -93,12 +97,14 @@ keys:
       detail_smooth_m: {type: number, min: 0, default: 0.05, doc: "E_detail: the scale over which the gap between body and cloth may change freely; the cloth's shape at shorter scales goes onto the body"}
       detail_skin_m: {type: number, min: 0, default: 0, doc: "E_detail acts on body vertices under cloth at least this far from skin (geodesically on the body): nearer, at a collar, cuff or waistband, the gap to the cloth changes fast and E_fit holds the body"}
       detail_neighbours: {type: int, min: 2, default: 16, doc: "E_detail: a vertex's gap to the cloth is the median over this many nearest scan points of their distance along its normal"}
+      detail_tight_m: {type: number, min: 0, nullable: true, default: null, doc: "E_detail on a scan without skin (the all-cloth ablation): vertices whose smooth gap to the scan is under this stand for skin (bare skin, tight cuffs and collars), and E_detail leaves out those within detail_skin_m of them too; null = no such band"}
       max_skin_points: {type: int, min: 1, required: true, doc: skin scan points used by E_skin (random subset)}
       proxy_vertices: {type: int, min: 1, required: true, doc: model vertices used by the globals stage (joint regressor support included)}
       globals_skin_points: {type: int, min: 1, required: true, doc: skin points used by the globals stage}
       flip_skin_points: {type: int, min: 1, required: true, doc: skin points used to test the front/back flip}
       cpl_vertex: {type: number, min: 0, required: true, doc: weight of the vertex part of E_cpl relative to its edge part}
       cpl_part_factor: {type: map, values: {type: number, min: 0}, required: true, doc: E_cpl multiplier per semantic body part}
+      refine_cpl_template: {type: bool, default: false, doc: "the refinement's E_cpl couples T_Est to the template it starts from (the fusion mesh T_Fu) instead of the model's shape M(beta, 0), so the per-frame fit keeps the fusion's personal shape where the scan does not hold it (set in all_cloth_solver: no skin to hold it)"}
       pose_prior_sigma: {type: map, values: {type: number, min: 0}, required: true, doc: pose prior std (rad), key default or a joint name}
       pose_prior_axis_sigma: {type: map, values: {type: list, items: {type: number, min: 0}}, default: {}, doc: "per joint name, the pose prior std (rad) of each axis-angle component (x, y, z in the rest frame: x left-right, y up, z forward), e.g. a near-hinge knee [0.3, 0.05, 0.05]"}
       joint_limit_sigma: {type: number, min: 0, default: 0.01, doc: "E_prior's penalty beyond a joint limit of solver.pose_search.limbs (bend range, upper-bone half-spaces): l_prior x (violation / this)^2, violation in rad (direction cosines for the half-spaces)"}

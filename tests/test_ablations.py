@@ -88,28 +88,37 @@ def test_ablation_is_kept_while_its_settings_hold_and_redone_when_they_change(da
     assert ablation.detailed(again["registered"][0]).exists()
 
 
+def _clothed_scan(model, skin: np.ndarray, rng: np.random.Generator) -> tuple[Scan, np.ndarray, np.ndarray]:
+    """A scan of skin (N, 3) in cloth_thickness's cloth (3-20 mm thick, bare head, hands, arms and feet), 20000
+    points with 1 mm noise: (scan, garment label (N,) per vertex, cloth thickness (N,) m)."""
+    bare_label, thick = cloth_thickness(model)
+    outer = skin + vertex_normals(skin, model.f) * thick[:, None]
+    points, face, _ = sample_surface(outer, model.f, 20000, rng)
+    normals = face_normals(outer, model.f)[face]
+    scan = Scan(points=points + normals * rng.normal(scale=0.001, size=(len(points), 1)), faces=None,
+                normals=normals)
+    return scan, bare_label, thick
+
+
 def test_all_cloth_weights_put_the_body_on_bare_skin_and_not_into_loose_cloth():
     """A scan bare on head, hands, arms and feet and in cloth 3-20 mm thick elsewhere, with 1 mm noise, every
     point labelled cloth, the body refined from 5 mm inside it: with the spec's all-cloth weights (E_outside
     as strong as E_fit, E_fit's robust scale near the noise) the bare parts end in the middle of the noise;
     with E_outside 100 times E_fit (E_fit's scale 5 mm) they stay over twice as far inside. The body under
-    the cloth is not drawn out into it."""
+    the cloth is not drawn out into it. (Both coupled to M(beta, 0), the true body here: the ablation's
+    refinement coupled to the template it starts from would keep the start's 5 mm.)"""
     model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(0)
     beta = 0.5 * rng.normal(size=model.n_betas)
     body = model.rest_shape(beta)
     n = vertex_normals(body, model.f)
-    bare_label, thick = cloth_thickness(model)
-    outer = body + n * thick[:, None]
-    points, face, _ = sample_surface(outer, model.f, 20000, rng)
-    normals = face_normals(outer, model.f)[face]
-    scan = Scan(points=points + normals * rng.normal(scale=0.001, size=(len(points), 1)), faces=None,
-                normals=normals)
+    scan, bare_label, thick = _clothed_scan(model, body, rng)
     inside = body - 0.005 * n
     start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=inside,
                      vertices=inside, faces=model.f)
-    bare, labels = bare_label == 0, np.ones(len(points), dtype=np.int64)
+    bare, labels = bare_label == 0, np.ones(scan.n_points, dtype=np.int64)
     offsets = {}
-    for rule, weights, settings in (("ablation", stage_weights(spec, True), stage_settings(spec, True)),
+    ablation = {**stage_settings(spec, True), "refine_cpl_template": False}
+    for rule, weights, settings in (("ablation", stage_weights(spec, True), ablation),
                                     ("outside x100", {**spec["weights"], "fit": 1}, spec["solver"])):
         weights = {**weights, "detail": spec["refine"]["detail"]}
         fit = refine_frame(scan, model, labels, weights, settings, start, inside, beta)
@@ -117,6 +126,31 @@ def test_all_cloth_weights_put_the_body_on_bare_skin_and_not_into_loose_cloth():
     on_bare = {rule: abs(d[bare].mean()) for rule, d in offsets.items()}
     assert on_bare["ablation"] < 0.6e-3 and on_bare["ablation"] < 0.5 * on_bare["outside x100"], on_bare
     assert offsets["ablation"][~bare].mean() < 1e-3 < thick[~bare].mean() / 5
+
+
+def _thicker_subject(model, rng: np.random.Generator, parts: list[str], mm: float):
+    """A subject mm thicker than its shape M(beta, 0) on the semantic parts, in _clothed_scan's cloth: (beta
+    (B,), M(beta, 0) (N, 3), its normals (N, 3), the parts (N,) bool, the subject's skin (N, 3), the scan, the
+    garment label (N,))."""
+    beta = 0.5 * rng.normal(size=model.n_betas)
+    body = model.rest_shape(beta)
+    n = vertex_normals(body, model.f)
+    groups = semantic_groups(model)
+    thicker = np.logical_or.reduce([groups[p] for p in parts])
+    skin = body + n * (mm * 1e-3 * thicker)[:, None]
+    scan, bare_label, _ = _clothed_scan(model, skin, rng)
+    return beta, body, n, thicker, skin, scan, bare_label
+
+
+def _refined_all_cloth(model, spec: dict, scan: Scan, template: np.ndarray, beta: np.ndarray,
+                       settings: dict) -> np.ndarray:
+    """Vertices (N, 3) of the zero-pose refinement from template (N, 3) with every point cloth, the ablation's
+    weights and the given solver settings."""
+    start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=template,
+                     vertices=template, faces=model.f)
+    weights = {**stage_weights(spec, True), "detail": spec["refine"]["detail"]}
+    labels = np.ones(scan.n_points, dtype=np.int64)
+    return refine_frame(scan, model, labels, weights, settings, start, template, beta).vertices
 
 
 def test_all_cloth_part_scales_bring_bare_forearms_and_hands_out_to_the_scan():
@@ -127,28 +161,30 @@ def test_all_cloth_part_scales_bring_bare_forearms_and_hands_out_to_the_scan():
     trousers stays within 2 mm of where it was (the upper arms, under a sleeve next to the thicker forearm,
     follow the forearm)."""
     model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(1)
-    beta = 0.5 * rng.normal(size=model.n_betas)
-    body = model.rest_shape(beta)
-    n = vertex_normals(body, model.f)
-    groups = semantic_groups(model)
-    limbs = groups["forearms"] | groups["hands"]
-    bare_label, thick = cloth_thickness(model)
-    skin = body + n * (0.007 * limbs)[:, None]
-    outer = skin + n * thick[:, None]
-    points, face, _ = sample_surface(outer, model.f, 20000, rng)
-    normals = face_normals(outer, model.f)[face]
-    scan = Scan(points=points + normals * rng.normal(scale=0.001, size=(len(points), 1)), faces=None,
-                normals=normals)
-    start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=body, vertices=body,
-                     faces=model.f)
-    labels = np.ones(len(points), dtype=np.int64)
-    weights = {**stage_weights(spec, True), "detail": spec["refine"]["detail"]}
+    beta, body, n, limbs, _, scan, bare_label = _thicker_subject(model, rng, ["forearms", "hands"], 7.0)
     ablation = stage_settings(spec, True)
-    under = (bare_label > 0) & ~groups["upper_arms"]
+    under = (bare_label > 0) & ~semantic_groups(model)["upper_arms"]
     inside = {}
     for rule, settings in (("parts", ablation), ("2 mm everywhere", {**ablation, "fit_sigma_part_m": {}})):
-        fit = refine_frame(scan, model, labels, weights, settings, start, body, beta)
-        offsets = np.einsum("ic,ic->i", fit.vertices - body, n)  # outwards of the start, m
+        vertices = _refined_all_cloth(model, spec, scan, body, beta, settings)
+        offsets = np.einsum("ic,ic->i", vertices - body, n)  # outwards of the start, m
         inside[rule] = 0.007 - offsets[limbs].mean()
         assert offsets[under].mean() < 2e-3, (rule, offsets[under].mean())
     assert inside["parts"] < 4.5e-3 and inside["2 mm everywhere"] > 6e-3, inside
+
+
+def test_all_cloth_refinement_keeps_the_fusion_shape_under_loose_cloth():
+    """A subject 6 mm thicker than the model's shape on the torso and thighs (a personal shape, under cloth
+    3-20 mm thick), bare elsewhere, every point labelled cloth, 1 mm noise, refined from the true body as
+    the fusion mesh: coupled to the fusion mesh (the ablation's refine_cpl_template) the body keeps that shape
+    (within 1 mm); coupled to the model's shape M(beta, 0), as the method's refinement is, it sinks back
+    over 2 mm towards it where no cloth holds it."""
+    model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(2)
+    beta, _, n, bump, skin, scan, _ = _thicker_subject(model, rng, ["torso", "thighs"], 6.0)
+    ablation = stage_settings(spec, True)
+    assert ablation["refine_cpl_template"] and not spec["solver"]["refine_cpl_template"]
+    sunk = {}
+    for rule, settings in (("fusion mesh", ablation), ("M(beta, 0)", {**ablation, "refine_cpl_template": False})):
+        vertices = _refined_all_cloth(model, spec, scan, skin, beta, settings)
+        sunk[rule] = -np.einsum("ic,ic->i", vertices - skin, n)[bump].mean()  # inwards of the truth, m
+    assert abs(sunk["fusion mesh"]) < 1e-3 and sunk["M(beta, 0)"] > 2e-3, sunk

@@ -1,14 +1,16 @@
-"""E_detail (toolkit.fit.detail): the gap along the normals, its smooth part, and a belly under cloth that the
-refinement recovers with the term and misses without it."""
+"""E_detail (toolkit.fit.detail): the gap along the normals, its smooth part, a belly under cloth that the
+refinement recovers with the term and misses without it, and on an all-cloth scan the band left out by bare
+skin and tight cloth."""
 import numpy as np
 import pytest
 
 from eval.bench.bm_fit import cloth_thickness, point_distances, sample_surface
 from toolkit.body.model import MODELS_DIR, load_model
-from toolkit.fit.detail import normal_gaps, smooth_part
+from toolkit.fit.detail import near_tight, normal_gaps, smooth_part
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import refine_frame
-from toolkit.geometry import PointIndex, face_normals, vertex_normals
+from toolkit.fit.objective import objective
+from toolkit.geometry import GeodesicField, PointIndex, face_normals, vertex_normals
 from toolkit.scan import Scan
 from toolkit.specs import load_spec
 
@@ -86,3 +88,30 @@ def test_detail_term_carries_a_belly_through_the_cloth(model):
         assert (fit.energies["detail"] > 0) == (weight > 0)
     assert errors[1.0][0] < 0.3 * errors[0.0][0], errors
     assert errors[1.0][1] < 1.1 * errors[0.0][1], errors
+
+
+def test_all_cloth_detail_band_by_bare_skin_and_tight_cloth(model):
+    """Every point cloth, the body bare on head, hands, arms and feet and under cloth 3-20 mm thick elsewhere:
+    with solver.detail_tight_m 5 mm the vertices whose smooth gap is under it (bare skin, the cloth's tight
+    edges) and those within detail_skin_m of them along the body are E_detail's band, the loose cloth
+    farther away is not; without the setting, or on a scan with skin, there is no band."""
+    rng = np.random.default_rng(3)
+    rest = model.rest_shape(0.5 * rng.normal(size=model.n_betas))
+    vlabel, thick = cloth_thickness(model)
+    outer = rest + vertex_normals(rest, model.f) * thick[:, None]
+    pts, face, _ = sample_surface(outer, model.f, 8000, rng)
+    scan = Scan(points=pts, faces=None, normals=face_normals(outer, model.f)[face])
+    settings = {**BUFF["solver"], **BUFF["all_cloth_solver"], "detail_skin_m": 0.3}  # the test model is coarse
+    assert settings["detail_tight_m"] == 0.005 and BUFF["solver"]["detail_tight_m"] is None
+    measured = np.ones(model.n_vertices, bool)
+    cloth = np.zeros(len(pts), bool)
+    obj = objective(scan, model, cloth, BUFF["weights"], settings, hold_pose=True, hold_beta=True)
+    band = near_tight(obj, thick, measured)
+    near = GeodesicField(model.v_template, model.f).distance(thick < 0.005) <= settings["detail_skin_m"]
+    assert np.array_equal(band, near) and band[vlabel == 0].all()
+    assert 0.2 < (~band[vlabel > 0]).mean() < 0.9  # the loose cloth far from the edges keeps E_detail
+    off = objective(scan, model, cloth, BUFF["weights"], {**settings, "detail_tight_m": None}, hold_pose=True,
+                    hold_beta=True)
+    skin = objective(scan, model, np.arange(len(pts)) % 2 == 0, BUFF["weights"], settings, hold_pose=True,
+                     hold_beta=True)
+    assert not near_tight(off, thick, measured).any() and not near_tight(skin, thick, measured).any()

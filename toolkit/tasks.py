@@ -315,14 +315,15 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
                   use_fusion: bool, force: bool) -> list[dict]:
     """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
     shape without fusion) and theta_k, with the labels, l_skin x refine factor and E_detail of weight
-    refine.detail; with the spec's `refine.free_pose` the pose moves too, held by the given landmarks
+    refine.detail (the weights' own, all_cloth_weights.detail, in the all-cloth ablation); with the spec's
+    `refine.free_pose` the pose moves too, held by the given landmarks
     (init_joints.npz) if any.
     Also writes T_Fu posed in each frame (in the refined pose with free_pose)."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
     weights = stage_weights(spec, all_cloth)
     weights["skin"] *= spec["refine"]["skin_factor"]
-    weights["detail"] = spec["refine"]["detail"]
+    weights.setdefault("detail", spec["refine"]["detail"])
     settings = stage_settings(spec, all_cloth)
     fu = FrameFit.load(layout.fusion_mesh) if use_fusion else None
     free_pose = bool(spec["refine"]["free_pose"])

@@ -17,9 +17,14 @@ buttock or a thigh muscle shows through. E_detail takes that part and no more:
   evaluation and recomputed every iteration, like the correspondences), so the body's shape follows the
   cloth's at scales shorter than detail_smooth_m while the gap's mean and slow changes stay free: a loose
   shirt does not pull the body out (a floor under E_fit's weight did).
+- on a scan without skin (the all-cloth ablation) with solver.detail_tight_m, the vertices whose smooth gap
+  is under it stand for skin (bare skin and tight cuffs, collars and waistbands, where the gap changes
+  fast), and those within detail_skin_m of them along the body are left out too (the smooth part then
+  taken over the rest).
 
 On the fusion scan (a few frames unposed into one cloud) the same term made the fusion mesh better but
-the refinement from it worse than with the term in the refinement alone (README, "Measured").
+the refinement from it worse than with the term in the refinement alone (README, "Measured"); the all-cloth
+ablation, whose refinement keeps the fusion mesh's shape (solver.refine_cpl_template), has it in both.
 """
 
 from __future__ import annotations
@@ -71,6 +76,16 @@ def smooth_part(model: BodyModel, values: np.ndarray, known: np.ndarray, smooth_
     return ScalarFactor(M).solve(np.where(known, values, 0.0))
 
 
+def near_tight(obj, smooth: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """(N,) bool: on a scan without skin, with solver.detail_tight_m, the vertices within solver.detail_skin_m
+    along the body (geodesic) of the measured (N,) bool vertices whose smooth gap smooth (N,) is under it;
+    none otherwise."""
+    tight_m = obj.s["detail_tight_m"]
+    if tight_m is None or obj.any_skin or not (tight := measured & (smooth < tight_m)).any():
+        return np.zeros_like(measured)
+    return obj.geodesic.distance(tight) <= obj.s["detail_skin_m"]
+
+
 def detail_term(obj, body, under_cloth: np.ndarray, body_normals: np.ndarray) -> T.TermLin:
     """E_detail (module docstring) on the posed full body (body.vertices (N, 3), unit normals body_normals
     (N, 3)) for the vertices under_cloth (N,) bool, l_detail = the objective's weights["detail"] over N."""
@@ -80,7 +95,12 @@ def detail_term(obj, body, under_cloth: np.ndarray, body_normals: np.ndarray) ->
     if len(idx):
         gap[idx], ok[idx] = normal_gaps(obj.index, obj.scan_normals, body.vertices[idx], body_normals[idx],
                                         int(s["detail_neighbours"]), float(s["normal_min_dot"]))
-        gap -= smooth_part(obj.model, gap, ok, float(s["detail_smooth_m"]))
+        smooth = smooth_part(obj.model, gap, ok, float(s["detail_smooth_m"]))
+        band = near_tight(obj, smooth, ok)
+        if band.any():
+            ok &= ~band
+            smooth = smooth_part(obj.model, gap, ok, float(s["detail_smooth_m"]))
+        gap -= smooth
     idx = np.flatnonzero(ok)
     v, normals, delta = body.vertices[idx], body_normals[idx], gap[idx]
     ww = obj.w["detail"] / n

@@ -9,11 +9,12 @@
 - E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`),
   Geman-McClure robust at solver.fit_sigma_m, longer on the parts of solver.fit_sigma_part_m (`fit_scales`).
-- E_detail (in the refinement, l_detail = refine.detail; toolkit.fit.detail): the same vertices pulled
-  along their normals by the short-scale part of their gap to the cloth, so the body takes the cloth's shape at scales shorter than
-  solver.detail_smooth_m (a belly under a shirt), not its distance.
+- E_detail (in the refinement, l_detail = refine.detail, and in the all-cloth fusion; toolkit.fit.detail): the
+  same vertices pulled along their normals by the short-scale part of their gap to the cloth, so the body takes
+  the cloth's shape at scales shorter than solver.detail_smooth_m (a belly under a shirt), not its distance.
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
-  stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`).
+  stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`); or, with a
+  rest displacement (`cpl_rest`, the refinement with solver.refine_cpl_template), to a given template.
 - E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I), and the joint limits of
   elbows and knees (bend range, upper-bone direction; toolkit.body.limbs) as a penalty beyond them
   (solver.joint_limit_sigma).
@@ -74,9 +75,11 @@ def proxy(model: BodyModel, n_target: int) -> Proxy:
 @dataclass
 class Objective:
     """Everything fixed during one frame's fit: the model, settings s and weights w, the length unit, the
-    E_skin point subset, the scan with its skin flags and KD-tree, the geodesic field of E_fit's weights,
-    E_cpl's operator K, the pose prior sigmas and joint limits, the optimised variables (pose_free (J,), free (P,) over
-    [pose | trans | beta], hold_pose, hold_beta), the globals-stage proxy, and given joints (J, 3) or None."""
+    E_skin point subset, the scan with its skin flags and KD-tree, the geodesic field of E_fit's weights and
+    E_detail's bands, E_cpl's operator K and rest displacement cpl_rest (N, 3) (residuals K (D - cpl_rest);
+    None = 0: T_Est coupled to M(beta, 0)), the pose prior sigmas and joint limits, the optimised variables
+    (pose_free (J,), free (P,) over [pose | trans | beta], hold_pose, hold_beta), the globals-stage proxy, and
+    given joints (J, 3) or None."""
 
     model: BodyModel
     s: dict
@@ -100,6 +103,7 @@ class Objective:
     hold_beta: bool
     proxy: Proxy
     joints: np.ndarray | None = None
+    cpl_rest: np.ndarray | None = None
 
 
 def skin_mask(scan: Scan, labels: np.ndarray | None) -> np.ndarray:
@@ -117,13 +121,14 @@ def skin_mask(scan: Scan, labels: np.ndarray | None) -> np.ndarray:
 
 def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, settings: dict, hold_pose: bool,
               hold_beta: bool, seed: int = 0, index: PointIndex | None = None,
-              joints: np.ndarray | None = None) -> Objective:
+              joints: np.ndarray | None = None, cpl_rest: np.ndarray | None = None) -> Objective:
     """The objective of a fit: scan points with skin flags is_skin (P,) bool (E_skin uses a random subset of
     at most max_skin_points skin points), pose and translation held (hold_pose) or beta held (hold_beta),
     the scan's PointIndex (built when None), given joints (J, 3) (NaN = unknown) for a landmark term in
-    every globals evaluation when weights["joints"] > 0."""
+    every globals evaluation when weights["joints"] > 0, E_cpl's rest displacement cpl_rest (N, 3) from
+    M(beta, 0) (None: none)."""
     s, w = settings, dict(weights)
-    w.setdefault("detail", 0.0)  # E_detail's weight is the refinement's (refine.detail); other fits have none
+    w.setdefault("detail", 0.0)  # the refinement's (refine.detail) and the all-cloth fusion's; other fits have none
     unit = float(s["length_unit_m"])
     skin_idx = np.flatnonzero(is_skin)
     np.random.default_rng(seed).shuffle(skin_idx)
@@ -137,12 +142,12 @@ def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, 
                      skin_normals=scan.normals[skin_idx], scan_points=scan.points, scan_normals=scan.normals,
                      scan_is_skin=is_skin, any_skin=any_skin, any_cloth=any_cloth,
                      index=PointIndex(scan.points) if index is None else index,
-                     geodesic=geodesic(model) if any_skin and any_cloth else None,
+                     geodesic=geodesic(model) if any_cloth else None,
                      K=coupling(model, s, w["cpl"], unit), pose_sigma=pose_sigma(model, s),
                      limits=model_limits(model, s), pose_free=pose_free,
                      free=free_mask(model, hold_pose, hold_beta), hold_pose=hold_pose, hold_beta=hold_beta,
                      proxy=proxy(model, int(s["proxy_vertices"])),
-                     joints=joints if joints is not None and w["joints"] > 0 else None)
+                     joints=joints if joints is not None and w["joints"] > 0 else None, cpl_rest=cpl_rest)
 
 
 def all_skin_objective(obj: Objective, scan: Scan, seed: int = 0) -> Objective:
@@ -334,7 +339,7 @@ def evaluate(obj: Objective, state: T.BodyState, sigma: float, with_globals: boo
         out.append(T.skin_term(body, model.f, obj.skin_points, w["skin"], sigma, obj.unit, obj.skin_normals,
                                obj.s["normal_min_dot"]))
     out.extend(data_terms(obj, body, sigma, False, None))
-    out.append(T.coupling_term(state.D, obj.K))
+    out.append(T.coupling_term(state.D if obj.cpl_rest is None else state.D - obj.cpl_rest, obj.K))
     out.extend(priors(obj, state))
     if with_globals:
         out.extend(joint_terms(obj, body, model.J_regressor))

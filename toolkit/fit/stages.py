@@ -60,11 +60,13 @@ def refine_frame(scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict
     """Stage 5 (Sec. 4.3, l_skin x 10 on BUFF): the detailed body T_Est^k of one frame, from the template T_Fu (N, 3) with shape beta (B,)
     held, posed with the registration's theta_k (held, unless free_pose: untextured scans, whose
     registration had no skin to align to, then held by the given joints (J, 3) if any). The caller
-    multiplies l_skin by the spec's refine.skin_factor, so the detail follows the skin closely."""
+    multiplies l_skin by the spec's refine.skin_factor, so the detail follows the skin closely. With
+    solver.refine_cpl_template E_cpl couples T_Est to the template itself instead of M(beta, 0)."""
     with solver_threads(settings):
         clock = Clock()
+        rest = template - model.rest_shape(beta) if settings["refine_cpl_template"] else None
         obj = objective(scan, model, skin_mask(scan, labels), weights, settings, hold_pose=not free_pose,
-                        hold_beta=True, seed=seed, joints=joints)
+                        hold_beta=True, seed=seed, joints=joints, cpl_rest=rest)
         clock.lap("setup")
         state = warm_state(model, registration.pose, registration.trans, beta, template)
         clock.lap("init")
