@@ -64,7 +64,11 @@ solver:
   # E_detail leaves out the band within 8 cm of skin (cuffs, collars, waistbands: the gap changes fast there)
   detail_skin_m: 0.08
   normal_min_dot: 0.3
-  max_skin_points: 20000
+  # E_skin's random subset of a scan's skin points. A warm start resets T_Est to T(beta), so the template sees
+  # one frame's subset only, and 20000 of a ~100k-point scan left it following the subset's noise:
+  # out-of-model naked registration 1.01 -> 0.94 mm with 40000, its fusion 1.09 -> 0.99, detailed 0.92 -> 0.84
+  # (README, "Tracking large motions"); a warm frame about 0.13 s more CPU
+  max_skin_points: 40000
   proxy_vertices: 2000
   globals_skin_points: 5000
   flip_skin_points: 3000

@@ -90,6 +90,23 @@ def test_warm_start_does_not_carry_pose_taken_up_by_the_template(model):
     assert off(again.pose) < 0.1
 
 
+def test_more_skin_points_keep_the_scan_noise_out_of_the_template(model):
+    """E_skin fits T_Est to a random subset of at most solver.max_skin_points skin points: with a warm start
+    from the true pose (T_Est reset to T(beta), as every warm start now is) a larger subset of the same noisy
+    scan gives a template closer to the body (issue 14: with 20000 of a 100k-point scan the out-of-model
+    naked registration was 1.01 mm, with 40000 0.94)."""
+    frame = synthetic_frame(model, np.random.default_rng(5), 12000, noise_m=0.002)
+    body = pose_body(model, frame.pose, frame.trans, frame.beta).vertices
+    previous = FrameFit(pose=frame.pose, trans=frame.trans, beta=frame.beta, T_Est=model.rest_shape(frame.beta),
+                        vertices=body, faces=model.f)
+
+    def error(n_points):
+        fit = register_frame(frame.scan, model, W, dict(S, max_skin_points=n_points), previous=previous)
+        return point_distances(frame.body, fit.vertices, model.f).mean()
+
+    assert error(12000) < 0.8 * error(3000)
+
+
 def test_fusion_mesh_fits_shape_in_the_zero_pose(model):
     rng = np.random.default_rng(5)
     beta = rng.normal(size=model.n_betas) * 0.8
