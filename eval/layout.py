@@ -99,7 +99,8 @@ def result_sequences(methods: list[MethodSource]) -> list[tuple[str, str]]:
     """(subject, seq) pairs that at least one method has bodies for, sorted."""
     pairs = set()
     for m in methods:
-        for seq_dir in m.out.glob(f"*/*/{m.folder}"):
-            if frame_files(seq_dir, seq_dir.parent.name):
-                pairs.add((seq_dir.parent.parent.name, seq_dir.parent.name))
+        for method_dir in m.out.glob(f"*/*/{m.folder}"):
+            subject, seq = method_dir.relative_to(m.out).parts[:2]
+            if frame_files(method_dir, seq):
+                pairs.add((subject, seq))
     return sorted(pairs)

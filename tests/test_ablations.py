@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from eval.bench.bm_fit import cloth_thickness, sample_surface
-from eval.layout import discover_methods
+from eval.buff import evaluate_buff
+from eval.layout import discover_methods, select_methods
 from toolkit.body.model import load_model
 from toolkit.body.parts import semantic_groups
+from toolkit.datasets import Dataset
 from toolkit.fit.frame import FrameFit
 from toolkit.fit.stages import refine_frame
 from toolkit.geometry import face_normals, vertex_normals
@@ -65,6 +67,13 @@ def test_eval_sees_the_ablation_as_methods(ablated):
     out, _ = ablated
     names = [m.name for m in discover_methods(out)]
     assert names == ["all_cloth/fusion", "all_cloth/detailed", "fusion", "detailed"]
+
+
+def test_eval_of_the_ablation_alone_finds_its_sequence(dataset, ablated):
+    out, _ = ablated
+    only = select_methods(discover_methods(out), ["all_cloth/detailed"])
+    res = evaluate_buff(Dataset(dataset), only, progress=False)
+    assert [(s.subject, s.seq, s.method) for s in res.sequences] == [("00001", SEQ, "all_cloth/detailed")]
 
 
 def test_ablation_is_kept_while_its_settings_hold_and_redone_when_they_change(dataset, ablated, tmp_path):
