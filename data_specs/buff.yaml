@@ -129,6 +129,9 @@ solver:
     refine_rounds: 2
     passes: 2
     candidates: 3
+    # a cold start ending above this energy (without the reverse term) is fitted once more from its own
+    # trunk with the limbs searched again, the lower energy kept (README, "cold starts in any pose")
+    second_look_energy: 0.9
     limbs:
       arm:
         joints: [left_shoulder, left_elbow, left_wrist]

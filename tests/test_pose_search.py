@@ -171,3 +171,80 @@ def test_candidates_are_compared_without_the_reverse_term():
     terms = [TermLin("skin", np.zeros(1), energy=1.0), TermLin("skin_reverse", np.zeros(1), energy=5.0),
              TermLin("pose_prior", np.zeros(1), energy=0.25)]
     assert comparable_energy(terms) == 1.25
+
+
+def test_search_limbs_finds_the_limbs_on_a_fitted_trunk(model, spec):
+    """A cold start's second look: a state with the true trunk but every limb turned far off (a wrong
+    basin) gets its limbs back from search_limbs: elbows, wrists, knees and ankles within 5 cm."""
+    from scipy.spatial.transform import Rotation
+
+    from toolkit.fit.terms import BodyState
+
+    rng = np.random.default_rng(5)
+    beta = np.zeros(model.n_betas)
+    pose = family_pose("random", rng, model.rest_joints(beta))
+    points, V = _cloud(model, pose, 6000, rng)
+    trans = np.array([0.0, -pose_body(model, pose, np.zeros(3)).vertices[:, 1].min(), 0.0])
+    s = spec["solver"]["pose_search"]
+    body = ps.part_body(model, beta, s)
+    wrong = pose.copy()
+    for _, _, limb in body.limbs:
+        wrong[limb.root] = (Rotation.from_rotvec([0.0, 0.0, 2.0]) * Rotation.from_rotvec(pose[limb.root])).as_rotvec()
+    state = BodyState(wrong, trans, beta, np.zeros((model.n_vertices, 3)))
+    found = ps.search_limbs(points, model, state, s)
+    ends = [model.joint_names.index(n) for n in ("left_elbow", "right_elbow", "left_wrist", "right_wrist",
+                                                 "left_knee", "right_knee", "left_ankle", "right_ankle")]
+    truth = pose_body(model, pose, trans).joints[ends]
+    before = pose_body(model, wrong, trans).joints[ends]
+    after = pose_body(model, found.pose, found.trans).joints[ends]
+    assert np.linalg.norm(before - truth, axis=1).max() > 0.2
+    assert np.linalg.norm(after - truth, axis=1).max() < 0.05, np.linalg.norm(after - truth, axis=1)
+
+
+def test_untwisted_trunks_face_one_way(model, spec):
+    """A spine twisting the chest 120 degrees round against the hips gives two more trunks: the hips
+    turned under the chest (the chest's world rotation kept) and the chest turned over the hips; a
+    twist of 30 degrees gives the trunk alone."""
+    from scipy.spatial.transform import Rotation
+
+    body = ps.part_body(model, np.zeros(model.n_betas), spec["solver"]["pose_search"])
+    spine = [body.names.index(n) for n in ps.SPINE]
+    R = np.tile(np.eye(3), (len(body.names), 1, 1))
+    R[0] = Rotation.from_rotvec([0.0, 0.5, 0.0]).as_matrix()
+
+    def chest(R):
+        return R[0] @ R[spine[0]] @ R[spine[1]] @ R[spine[2]]
+
+    for j in spine:
+        R[j] = Rotation.from_rotvec([0.0, np.deg2rad(10), 0.0]).as_matrix()
+    assert len(ps._untwisted(body, R)) == 1
+    for j in spine:
+        R[j] = Rotation.from_rotvec([0.05, np.deg2rad(40), 0.0]).as_matrix()
+    same, hips, upper = ps._untwisted(body, R)
+    assert np.allclose(same, R)
+    assert np.allclose(chest(hips), chest(R))
+    for trunk in (hips, upper):
+        rel = Rotation.from_matrix(trunk[0].T @ chest(trunk)).as_quat()
+        assert abs(2 * np.degrees(np.arctan2(rel[1], rel[3]))) < 1.0
+
+
+def test_second_look_keeps_the_lower_energy(model, spec):
+    """With the second look on every cold start (threshold 0) the fit ends at an energy no higher than
+    without it (threshold inf), after more LM evaluations (both fits ran)."""
+    import copy
+
+    from toolkit.fit.objective import comparable_fit_energy
+    from toolkit.fit.stages import register_frame
+    from toolkit.scan import Scan
+    from toolkit.scan.normals import estimate_point_normals
+
+    rng = np.random.default_rng(11)
+    points, _ = _cloud(model, family_pose("random", rng, model.rest_joints()), 6000, rng)
+    scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
+    fits = {}
+    for threshold in (np.inf, 0.0):
+        settings = copy.deepcopy(spec["solver"])
+        settings["pose_search"]["second_look_energy"] = threshold
+        fits[threshold] = register_frame(scan, model, spec["weights"], settings)
+    assert comparable_fit_energy(fits[0.0]) <= comparable_fit_energy(fits[np.inf]) + 1e-12
+    assert fits[0.0].iterations > fits[np.inf].iterations

@@ -375,6 +375,11 @@ def comparable_energy(terms: list[T.TermLin]) -> float:
     return float(sum(t.energy for t in terms if t.name != "skin_reverse"))
 
 
+def comparable_fit_energy(fit) -> float:
+    """`comparable_energy` of a FrameFit, from its energies dict."""
+    return float(fit.energies["total"] - fit.energies["skin_reverse"])
+
+
 def energies(terms: list[T.TermLin]) -> dict:
     """{term name: weighted energy, total} of evaluated terms (every name of TERM_NAMES present)."""
     e = {name: 0.0 for name in TERM_NAMES}

@@ -23,6 +23,9 @@ coarse to fine over the kinematic tree, every stage scoring all its candidates i
    knees bend one way only) x the hinge's twist below the best directions, then local refinement;
 4. the spine and limbs again (`passes`), each refined against the others' found poses.
 
+`search_limbs` is a cold start's second look when its fit looks bad: the limbs searched again on the
+fitted trunk (toolkit.fit.init.second_look).
+
 Only the parts a stage moves are re-scored; the coverage of the scan by the parts held fixed is
 computed once per stage. Settings: the data spec's `solver.pose_search`.
 """
@@ -41,6 +44,7 @@ from toolkit.fit.terms import BodyState
 
 REFINE_SEEDS = 5
 DIVERSE_DEG = 20.0
+TWIST_DEG = 60.0
 CORE = ("pelvis", "spine1")
 SPINE = ("spine1", "spine2", "spine3")
 CAPSULE_BLOCK = 1 << 16
@@ -559,6 +563,62 @@ def _search_parts(sc: _Scorer, R: np.ndarray, trans: np.ndarray, limbs: list, sp
     return R
 
 
+def _scorer(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, normals: np.ndarray | None) -> _Scorer:
+    """The scorer of hypotheses of the model with shape beta (B,) against scan points (P, 3) with normals
+    (P, 3) or None (`search`)."""
+    rng = np.random.default_rng(0)
+    q = points[rng.choice(len(points), min(len(points), int(s["scan_points"])), replace=False)]
+    grid = DistanceGrid(points, float(s["grid_cell_m"]), 0.3, normals, tuple(float(x) for x in s["hidden_m"]))
+    return _Scorer(part_body(model, beta, s), grid, q, s)
+
+
+def _untwisted(body: PartBody, R: np.ndarray) -> list[np.ndarray]:
+    """Local rotations R (J, 3, 3) and, when the spine twists the upper trunk more than TWIST_DEG about
+    the pelvis' vertical against the pelvis, the same trunk untwisted both ways: the pelvis turned to
+    face as the upper trunk does and the upper trunk turned to face as the pelvis does (spine1 takes the
+    twist off; the limbs as in R). The fit of a random pose can catch the hips facing backwards under a
+    chest facing right (pelvis 140 degrees off, spine1 60) or the chest twisted 120 degrees round on
+    right hips, neither of which a spine takes; the pose library's random poses twist by at most 40."""
+    spine = [body.names.index(n) for n in SPINE if n in body.names]
+    chain = np.linalg.multi_dot([R[j] for j in spine]) if len(spine) > 1 else R[spine[0]]
+    q = Rotation.from_matrix(chain).as_quat()  # (x, y, z, w): the twist about y is the (y, w) part
+    twist = 2 * np.arctan2(q[1], q[3])
+    if abs(np.angle(np.exp(1j * twist))) < np.deg2rad(TWIST_DEG):
+        return [R]
+    turn = rotation_about([0.0, 1.0, 0.0], twist)[0]
+    upper = R.copy()
+    upper[spine[0]] = turn.T @ R[spine[0]]
+    pelvis = upper.copy()
+    pelvis[0] = R[0] @ turn
+    return [R, pelvis, upper]
+
+
+def search_limbs(points: np.ndarray, model: BodyModel, state: BodyState, s: dict,
+                 normals: np.ndarray | None = None) -> BodyState:
+    """A fitted state's limbs searched again from scratch on its own trunk (root, spine, translation and
+    shape beta held; the limbs on the root first, then the others, then one refinement pass) and, when
+    its spine twists far, on its trunk untwisted both ways (`_untwisted`; there the spine bend is searched
+    again, neck and head start straight), the lowest-energy one returned: the second look of a cold start
+    that looks bad. The root stage's trunk is coarse (pelvis
+    tilt and spine bend 15-40 degrees off on the pose library's failures), and a limb searched on a wrong
+    trunk takes a wrong basin; on the fitted trunk the search finds it. points (P, 3), normals as in
+    `search`."""
+    sc = _scorer(points, model, state.beta, s, normals)
+    body = sc.body
+    on_root = [(k, side, limb) for k, side, limb in body.limbs if limb.parent == 0]
+    others = [(k, side, limb) for k, side, limb in body.limbs if limb.parent != 0]
+    found = []
+    for k, R in enumerate(_untwisted(body, Rotation.from_rotvec(state.pose).as_matrix())):
+        R[_limb_parts(body) | (_spine_parts(body) & (k > 0))] = np.eye(3)
+        R = _search_parts(sc, R, state.trans, on_root, k > 0)
+        R = _search_parts(sc, R, state.trans, others, False)
+        found.append(_search_parts(sc, R, state.trans, body.limbs, False, fine_only=True))
+    found = np.stack(found)
+    best = found[int(np.argmin(sc.total(found, np.repeat(state.trans[None], len(found), 0))))]
+    return BodyState(Rotation.from_matrix(best).as_rotvec(), state.trans.copy(), state.beta.copy(),
+                     np.zeros((model.n_vertices, 3)))
+
+
 def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict,
            also: list[BodyState] = (), normals: np.ndarray | None = None) -> list[BodyState]:
     """Cold-start candidates for scan points (P, 3) (metres, Y up, outliers removed), the model with
@@ -566,11 +626,8 @@ def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict,
     (pose (J, 3), trans (3,), beta, D = 0) and the states `also` (other first guesses, scored the
     same way), lowest energy first. normals (P, 3): the points' outward normals (zero rows for points
     that hide nothing; body points hidden_m behind the scan surface then cost nothing: DistanceGrid)."""
-    rng = np.random.default_rng(0)
-    q = points[rng.choice(len(points), min(len(points), int(s["scan_points"])), replace=False)]
-    body = part_body(model, beta, s)
-    grid = DistanceGrid(points, float(s["grid_cell_m"]), 0.3, normals, tuple(float(x) for x in s["hidden_m"]))
-    sc = _Scorer(body, grid, q, s)
+    sc = _scorer(points, model, beta, s, normals)
+    body = sc.body
     roots, trans = _root_stage(sc, points)
     flips = roots.copy()
     flips[:, 0] = rotation_about([0.0, 1.0, 0.0], np.full(len(roots), np.pi)) @ roots[:, 0]

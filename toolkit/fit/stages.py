@@ -16,8 +16,8 @@ import numpy as np
 
 from toolkit.body.model import BodyModel
 from toolkit.fit.frame import Clock, FrameFit, solve, solver_threads
-from toolkit.fit.init import registration_start, rest_state, warm_state
-from toolkit.fit.objective import objective, skin_mask
+from toolkit.fit.init import registration_start, rest_state, second_look, warm_state
+from toolkit.fit.objective import comparable_fit_energy, objective, skin_mask
 from toolkit.scan import Scan
 
 
@@ -27,7 +27,11 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
     objective with pose, translation, beta and T_Est free. labels (P,) per scan point (0 skin, else cloth;
     None = all skin, as textured scans are registered); previous: the previous frame's fit (warm start);
     joints (J, 3) given landmarks (NaN = unknown) to start from instead, also held by a landmark term of
-    weight weights["joints"]. The same fit with other weights and labels gives the baselines."""
+    weight weights["joints"]. The same fit with other weights and labels gives the baselines.
+
+    An automatic cold start whose fit looks bad (energy without the reverse term above
+    solver.pose_search.second_look_energy) is fitted once more from its own trunk with the limbs searched
+    again (toolkit.fit.init.second_look), and the lower energy kept."""
     with solver_threads(settings):
         clock = Clock()
         obj = objective(scan, model, skin_mask(scan, labels), weights, settings, hold_pose=False, hold_beta=False,
@@ -35,8 +39,15 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
         clock.lap("setup")
         starts, coarse, warm, n = registration_start(obj, scan, previous, joints)
         clock.lap("init")
+        automatic = not warm and joints is None
         # the automatic start's globals stage settles (toolkit.fit.frame.iterate), one from given joints does not
-        return solve(obj, coarse, starts, warm, clock, n, settle=not warm and joints is None)
+        fit = solve(obj, coarse, starts, warm, clock, n, settle=automatic)
+        if automatic and comparable_fit_energy(fit) > settings["pose_search"]["second_look_energy"]:
+            again = solve(obj, coarse, [second_look(obj, scan, fit)], False, clock, settle=True)
+            n_both = fit.iterations + again.iterations
+            fit = min((fit, again), key=comparable_fit_energy)
+            fit.iterations, fit.timings = n_both, clock.timings()
+        return fit
 
 
 def fit_fusion_mesh(fusion_scan: Scan, model: BodyModel, labels: np.ndarray, weights: dict, settings: dict,
