@@ -78,6 +78,14 @@ solver:
   # (feet 3.2-3.4 -> 2.9-3.1); 1.0 gave 2.38 / 1.24 but in-model soccer feet 1.78 -> 1.85 (README, "Measured")
   fit_weight_floor: {feet: 0.5}
   pose_prior_sigma: {default: 0.3}
+  # the pose prior 1.5 times wider (0.45 rad) in an automatic cold start on skin- and cloth-labelled points: the
+  # data terms are means over points, and under loose cloth the prior outweighed them (a clothed bent-forward
+  # frame: the energy of the true body 0.538, of the cold fit 3.6 mm off 0.492, the pose prior 0.085 against
+  # 0.055). Pose library, clothed cold starts 97.2% / 3.30 -> 100% / 2.86 mm; single frame, clothed 3.09 ->
+  # 2.65 mm median (0.55 rad: 97.2% / 2.90 mm and 3.20). Warm starts and all-skin fits keep 0.3: with 0.45 in
+  # every cold start the quick benchmark's in-model detailed bodies were 0.02-0.03 mm worse (its first frames
+  # are all-skin cold starts), 0.01-0.16 with it in warm starts too (README, "The pose prior under loose cloth")
+  cold_pose_prior_scale: 1.5
   # beyond a joint limit (solver.pose_search.limbs: no elbow or knee bends backwards) the pose prior
   # costs l_prior x (violation / joint_limit_sigma)^2
   joint_limit_sigma: 0.01

@@ -107,6 +107,7 @@ keys:
       refine_cpl_template: {type: bool, default: false, doc: "the refinement's E_cpl couples T_Est to the template it starts from (the fusion mesh T_Fu) instead of the model's shape M(beta, 0), so the per-frame fit keeps the fusion's personal shape where the scan does not hold it (set in all_cloth_solver: no skin to hold it)"}
       pose_prior_sigma: {type: map, values: {type: number, min: 0}, required: true, doc: pose prior std (rad), key default or a joint name}
       pose_prior_axis_sigma: {type: map, values: {type: list, items: {type: number, min: 0}}, default: {}, doc: "per joint name, the pose prior std (rad) of each axis-angle component (x, y, z in the rest frame: x left-right, y up, z forward), e.g. a near-hinge knee [0.3, 0.05, 0.05]"}
+      cold_pose_prior_scale: {type: number, min: 0, default: 1.0, doc: "the pose prior's std times this in an automatic cold start (no previous frame, no given joints) on points labelled skin and cloth"}
       joint_limit_sigma: {type: number, min: 0, default: 0.01, doc: "E_prior's penalty beyond a joint limit of solver.pose_search.limbs (bend range, upper-bone half-spaces): l_prior x (violation / this)^2, violation in rad (direction cosines for the half-spaces)"}
       iterations_flip: {type: int, min: 0, required: true, doc: first-depth-stage iterations per front/back candidate}
       iterations_joints: {type: int, min: 0, required: true, doc: Gauss-Newton iterations of the joint (landmark) initialisation}

@@ -166,6 +166,37 @@ def test_pose_prior_per_axis_overrides_the_joint_default(model):
         pose_sigma(model, s)
 
 
+def test_only_a_labelled_cold_start_widens_the_pose_prior(model, monkeypatch):
+    """solver.cold_pose_prior_scale multiplies the pose prior's sigmas of a cold start on skin- and
+    cloth-labelled points (its all-skin alignment too); a warm start, a start from given joints and a cold
+    start with every point skin keep solver.pose_prior_sigma."""
+    import toolkit.fit.objective as objective_module
+    import toolkit.fit.stages as stages
+
+    built = []
+
+    def recording(*args, **kwargs):
+        obj = objective_module.objective(*args, **kwargs)
+        built.append(obj)
+        return obj
+
+    monkeypatch.setattr(stages, "objective", recording)
+    all_skin = objective_module.all_skin_objective
+    monkeypatch.setattr("toolkit.fit.init.all_skin_objective",
+                        lambda obj, scan: built.append(all_skin(obj, scan)) or built[-1])
+    s = dict(S, cold_pose_prior_scale=2.0)
+    frame = synthetic_frame(model, np.random.default_rng(4), 3000, clothed=True)
+    cold = register_frame(frame.scan, model, W, s, frame.labels)
+    register_frame(frame.scan, model, W, s, frame.labels, previous=cold)
+    register_frame(frame.scan, model, W, s, joints=pose_body(model, frame.pose, frame.trans, frame.beta).joints)
+    register_frame(frame.scan, model, W, s)
+    base = pose_sigma(model, s)
+    # the labelled cold start, its all-skin alignment, the warm start, the start from joints, the all-skin cold start
+    assert len(built) == 5
+    assert np.allclose(built[0].pose_sigma, 2 * base) and np.allclose(built[1].pose_sigma, 2 * base)
+    assert all(np.allclose(obj.pose_sigma, base) for obj in built[2:])
+
+
 def test_cloth_facing_the_body_does_not_pull_it(model):
     """Below the waist the scan shows only the inside of a wide skirt 4 cm off the body, its normals facing
     the legs: by the tangent-plane test the legs are outside that cloth, so E_outside drags them towards

@@ -15,7 +15,8 @@
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
   stiffer on head, hands and feet (`coupling`, the spec's `cpl_part_factor`, via `part_values`); or, with a
   rest displacement (`cpl_rest`, the refinement with solver.refine_cpl_template), to a given template.
-- E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`), beta ~ N(0, I), and the joint limits of
+- E_prior: pose ~ N(0, sigma) per joint and axis (`pose_sigma`; solver.cold_pose_prior_scale times wider in
+  an automatic cold start on skin- and cloth-labelled points), beta ~ N(0, I), and the joint limits of
   elbows and knees (bend range, upper-bone direction; toolkit.body.limbs) as a penalty beyond them
   (solver.joint_limit_sigma).
 - With given landmarks (init_joints.npz) and weights.joints > 0, the joints term.
@@ -121,12 +122,13 @@ def skin_mask(scan: Scan, labels: np.ndarray | None) -> np.ndarray:
 
 def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, settings: dict, hold_pose: bool,
               hold_beta: bool, seed: int = 0, index: PointIndex | None = None,
-              joints: np.ndarray | None = None, cpl_rest: np.ndarray | None = None) -> Objective:
+              joints: np.ndarray | None = None, cpl_rest: np.ndarray | None = None,
+              pose_prior_scale: float = 1.0) -> Objective:
     """The objective of a fit: scan points with skin flags is_skin (P,) bool (E_skin uses a random subset of
     at most max_skin_points skin points), pose and translation held (hold_pose) or beta held (hold_beta),
     the scan's PointIndex (built when None), given joints (J, 3) (NaN = unknown) for a landmark term in
     every globals evaluation when weights["joints"] > 0, E_cpl's rest displacement cpl_rest (N, 3) from
-    M(beta, 0) (None: none)."""
+    M(beta, 0) (None: none), the pose prior's sigmas times pose_prior_scale."""
     s, w = settings, dict(weights)
     w.setdefault("detail", 0.0)  # the refinement's (refine.detail) and the all-cloth fusion's; other fits have none
     unit = float(s["length_unit_m"])
@@ -143,7 +145,7 @@ def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, 
                      scan_is_skin=is_skin, any_skin=any_skin, any_cloth=any_cloth,
                      index=PointIndex(scan.points) if index is None else index,
                      geodesic=geodesic(model) if any_cloth else None,
-                     K=coupling(model, s, w["cpl"], unit), pose_sigma=pose_sigma(model, s),
+                     K=coupling(model, s, w["cpl"], unit), pose_sigma=pose_prior_scale * pose_sigma(model, s),
                      limits=model_limits(model, s), pose_free=pose_free,
                      free=free_mask(model, hold_pose, hold_beta), hold_pose=hold_pose, hold_beta=hold_beta,
                      proxy=proxy(model, int(s["proxy_vertices"])),
@@ -151,11 +153,13 @@ def objective(scan: Scan, model: BodyModel, is_skin: np.ndarray, weights: dict, 
 
 
 def all_skin_objective(obj: Objective, scan: Scan, seed: int = 0) -> Objective:
-    """The same fit with every scan point skin (l_skin, or l_outside when l_skin = 0): the automatic
-    alignment of a cold start, before the labelled objective takes over."""
+    """The same fit (its pose prior too) with every scan point skin (l_skin, or l_outside when l_skin = 0):
+    the automatic alignment of a cold start, before the labelled objective takes over."""
     w = dict(obj.w, skin=obj.w["skin"] if obj.w["skin"] > 0 else obj.w["outside"])
-    return objective(scan, obj.model, np.ones(scan.n_points, dtype=bool), w, obj.s, obj.hold_pose, obj.hold_beta,
-                     seed, obj.index, obj.joints)
+    out = objective(scan, obj.model, np.ones(scan.n_points, dtype=bool), w, obj.s, obj.hold_pose, obj.hold_beta,
+                    seed, obj.index, obj.joints)
+    out.pose_sigma = obj.pose_sigma
+    return out
 
 
 def geodesic(model: BodyModel) -> GeodesicField:

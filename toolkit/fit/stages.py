@@ -29,17 +29,20 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
     joints (J, 3) given landmarks (NaN = unknown) to start from instead, also held by a landmark term of
     weight weights["joints"]. The same fit with other weights and labels gives the baselines.
 
-    An automatic cold start whose fit looks bad (energy without the reverse term above
-    solver.pose_search.second_look_energy) is fitted once more from its own trunk with the limbs searched
-    again (toolkit.fit.init.second_look), and the lower energy kept."""
+    An automatic cold start (no previous fit, no joints) on points labelled skin and cloth has a pose prior
+    solver.cold_pose_prior_scale times wider. An automatic cold start whose fit looks bad (energy without the
+    reverse term above solver.pose_search.second_look_energy) is fitted once more from its own trunk with the
+    limbs searched again (toolkit.fit.init.second_look), and the lower energy kept."""
     with solver_threads(settings):
         clock = Clock()
-        obj = objective(scan, model, skin_mask(scan, labels), weights, settings, hold_pose=False, hold_beta=False,
-                        seed=seed, joints=joints)
+        automatic = previous is None and joints is None
+        is_skin = skin_mask(scan, labels)
+        wide = automatic and is_skin.any() and not is_skin.all()
+        obj = objective(scan, model, is_skin, weights, settings, hold_pose=False, hold_beta=False, seed=seed,
+                        joints=joints, pose_prior_scale=float(settings["cold_pose_prior_scale"]) if wide else 1.0)
         clock.lap("setup")
         starts, coarse, warm, n = registration_start(obj, scan, previous, joints)
         clock.lap("init")
-        automatic = not warm and joints is None
         # the automatic start's globals stage settles (toolkit.fit.frame.iterate), one from given joints does not
         fit = solve(obj, coarse, starts, warm, clock, n, settle=automatic)
         if automatic and comparable_fit_energy(fit) > settings["pose_search"]["second_look_energy"]:
