@@ -51,9 +51,10 @@ all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms:
                    refine_cpl_template: true, detail_tight_m: 0.005}
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
 # solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit
-# 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41; weight 1 was better out of model, worse in model
-# (README, "Measured")
-refine: {skin_factor: 10, detail: 0.5}
+# 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41 (README, "Measured"). 0.75 since its smoothing scale is
+# in metres and longer on the torso (solver.detail_smooth_part_m; README, "E_detail per body part"); 1 was better
+# out of model (t-shirt 2.21 mm), the in-model soccer outfit's legs worse (1.35 mm, 1.29 with 0.75, 1.23 before)
+refine: {skin_factor: 10, detail: 0.75}
 solver:
   length_unit_m: 0.05
   sigma_m: [0.1, 0.05, 0.03]
@@ -61,8 +62,14 @@ solver:
   fit_sigma_m: 0.005
   skin_reverse: 1.0
   max_vertex_dist_m: 0.1
-  # E_detail leaves out the band within 8 cm of skin (cuffs, collars, waistbands: the gap changes fast there)
-  detail_skin_m: 0.08
+  # E_detail leaves out the band within 2 cm of skin (cuffs, collars, waistbands: the gap changes fast there);
+  # 8 cm was the setting while the geodesic distance from skin came out 9 cm too long (no band at all in effect);
+  # with the true distance 8 and 4 cm left out most of the sleeves and the trousers' hems (out-of-model t-shirt
+  # detailed 2.40 and 2.34 mm against 2.30 with 2 cm; README, "E_detail per body part")
+  detail_skin_m: 0.02
+  # the torso under a loose shirt: its personal shape (a belly, the chest, the back) shows through at longer scales
+  # than the legs' and arms' muscles (README, "E_detail per body part")
+  detail_smooth_part_m: {torso: 0.1}
   normal_min_dot: 0.3
   # E_skin's random subset of a scan's skin points. A warm start resets T_Est to T(beta), so the template sees
   # one frame's subset only, and 20000 of a ~100k-point scan left it following the subset's noise:

@@ -186,8 +186,9 @@ def test_all_cloth_refinement_keeps_the_fusion_shape_under_loose_cloth():
     """A subject 6 mm thicker than the model's shape on the torso and thighs (a personal shape, under cloth
     3-20 mm thick), bare elsewhere, every point labelled cloth, 1 mm noise, refined from the true body as
     the fusion mesh: coupled to the fusion mesh (the ablation's refine_cpl_template) the body keeps that shape
-    (within 1 mm); coupled to the model's shape M(beta, 0), as the method's refinement is, it sinks back
-    over 2 mm towards it where no cloth holds it."""
+    (within 2 mm: 1.5 mm outside since E_detail's band and smoothing scale are measured in metres, within 1 mm
+    before); coupled to the model's shape M(beta, 0), as the method's refinement is, it sinks back over 2 mm
+    further towards it where no cloth holds it."""
     model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(2)
     beta, _, n, bump, skin, scan, _ = _thicker_subject(model, rng, ["torso", "thighs"], 6.0)
     ablation = stage_settings(spec, True)
@@ -196,4 +197,4 @@ def test_all_cloth_refinement_keeps_the_fusion_shape_under_loose_cloth():
     for rule, settings in (("fusion mesh", ablation), ("M(beta, 0)", {**ablation, "refine_cpl_template": False})):
         vertices = _refined_all_cloth(model, spec, scan, skin, beta, settings)
         sunk[rule] = -np.einsum("ic,ic->i", vertices - skin, n)[bump].mean()  # inwards of the truth, m
-    assert abs(sunk["fusion mesh"]) < 1e-3 and sunk["M(beta, 0)"] > 2e-3, sunk
+    assert abs(sunk["fusion mesh"]) < 2e-3 and sunk["M(beta, 0)"] - sunk["fusion mesh"] > 2e-3, sunk

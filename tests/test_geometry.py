@@ -197,6 +197,23 @@ def test_geodesic_on_plane_is_euclidean():
     assert np.abs(d - ref).mean() < 0.02
 
 
+def test_geodesic_from_a_wide_region_is_the_distance_to_its_edge():
+    """From a disc of radius 0.2 (a scan's skin: a hand, the feet) the distance outside is to the disc's
+    edge; the heat method from every vertex of the disc came out about its radius too far (6-7 cm off
+    the feet and hands of a body mesh)."""
+    n = 61
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    idx = np.arange(n * n).reshape(n, n)
+    F = np.vstack([np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:]], -1).reshape(-1, 3),
+                   np.stack([idx[:-1, :-1], idx[1:, 1:], idx[1:, :-1]], -1).reshape(-1, 3)])
+    r = np.linalg.norm(V[:, :2], axis=1)
+    d = GeodesicField(V, F).distance(r <= 0.2)
+    assert np.all(d[r <= 0.2] == 0)
+    ring = (r > 0.3) & (r < 0.6)
+    assert np.abs(d[ring] - (r[ring] - 0.2)).mean() < 0.02
+
+
 def test_geodesic_components_and_unreferenced(ellipsoid):
     V, F = ellipsoid(8, 10)
     V2 = np.vstack([V, V + [3.0, 0, 0], [[9.0, 9, 9]]])

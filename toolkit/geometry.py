@@ -237,21 +237,31 @@ class GeodesicField:
         self.compact_index = np.full(len(V), -1, dtype=np.int64)
         self.compact_index[used] = np.arange(used.sum())
         self.F = self.compact_index[F]
+        self.edges = mesh_edges(self.F)
         _, self.component = mesh_components(self.F, int(used.sum()))
         self._solver = pp3d.MeshHeatMethodDistanceSolver(V[used], self.F, t_coef=t_coef) if len(F) else None
 
     def distance(self, source_mask: np.ndarray) -> np.ndarray:
-        """(N,) geodesic distance from the vertices where source_mask (N,) bool is True."""
+        """(N,) geodesic distance from the vertices where source_mask (N,) bool is True (0 on them).
+
+        The heat flows from the region's boundary (its vertices with a neighbour outside it): from every
+        vertex of a wide region (a scan's skin: hands, head, feet) the heat method's distance, shifted to
+        zero mean over its sources, comes out about the region's radius too far outside it (6-7 cm from
+        the feet or hands of a body mesh)."""
         source_mask = np.asarray(source_mask, dtype=bool)
         if source_mask.shape != (self.n_vertices,):
             raise ValueError(f"source_mask must have shape ({self.n_vertices},), got {source_mask.shape}")
         out = np.full(self.n_vertices, np.inf)
-        src = self.compact_index[source_mask & self.used]
-        if len(src) == 0 or self._solver is None:
+        inside = source_mask[self.used]
+        if not inside.any() or self._solver is None:
             return out
-        d = np.asarray(self._solver.compute_distance_multisource(src), dtype=np.float64)
-        reached = np.isin(self.component, np.unique(self.component[src]))
-        d[~reached] = np.inf
-        d[src] = 0.0
+        cut = inside[self.edges[:, 0]] != inside[self.edges[:, 1]]
+        edge_ends = self.edges[cut].ravel()
+        boundary = np.unique(edge_ends[inside[edge_ends]])
+        d = np.full(len(inside), np.inf)
+        if len(boundary):
+            d = np.asarray(self._solver.compute_distance_multisource(boundary), dtype=np.float64)
+            d[~np.isin(self.component, np.unique(self.component[boundary]))] = np.inf
+        d[inside] = 0.0
         out[self.used] = d
         return out

@@ -10,8 +10,9 @@ buttock or a thigh muscle shows through. E_detail takes that part and no more:
   E_fit holds the body), the gap g_i: the median over those of its k nearest scan points
   (solver.detail_neighbours) that face its way (solver.normal_min_dot) of their signed distance along the
   vertex's normal;
-- the gap's smooth part s (N,): min_s sum_i c_i (s_i - g_i)^2 + lam sum_edges (s_i - s_j)^2, c_i = 1 on
-  those vertices and 0 elsewhere, lam = (solver.detail_smooth_m / the median edge length)^2;
+- the gap's smooth part s (N,): min_s sum_i c_i (s_i - g_i)^2 + sum_edges lam_ij (s_i - s_j)^2, c_i = 1 on
+  those vertices and 0 elsewhere, lam_ij = (l / the edge's rest length)^2 with l solver.detail_smooth_m, or
+  solver.detail_smooth_part_m on those body parts (the torso under a loose shirt);
 - each of them is pulled along its normal by g_i - s_i, l_detail / N (g_i - s_i)^2 (l_detail =
   refine.detail: the refinement's term, fitted to each frame's scan; a fixed target per
   evaluation and recomputed every iteration, like the correspondences), so the body's shape follows the
@@ -38,17 +39,12 @@ from toolkit.fit.solver import ScalarFactor
 from toolkit.geometry import PointIndex, mesh_edges
 
 
-def graph_laplacian(model: BodyModel) -> tuple[sp.csr_matrix, float]:
-    """The model mesh's graph Laplacian (N, N) (unit edge weights) and its median rest edge length (m), cached."""
-    if "detail_laplacian" not in model._cache:
+def graph_edges(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """The model mesh's edges (E, 2) and their rest lengths (E,) (m), cached."""
+    if "detail_edges" not in model._cache:
         e = mesh_edges(model.f)
-        n = model.n_vertices
-        A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-        A = (A + A.T).tocsr()
-        L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
-        length = float(np.median(np.linalg.norm(model.v_template[e[:, 0]] - model.v_template[e[:, 1]], axis=1)))
-        model._cache["detail_laplacian"] = (L, length)
-    return model._cache["detail_laplacian"]
+        model._cache["detail_edges"] = (e, np.linalg.norm(model.v_template[e[:, 0]] - model.v_template[e[:, 1]], axis=1))
+    return model._cache["detail_edges"]
 
 
 def normal_gaps(index: PointIndex, point_normals: np.ndarray, vertices: np.ndarray, normals: np.ndarray, k: int,
@@ -67,12 +63,17 @@ def normal_gaps(index: PointIndex, point_normals: np.ndarray, vertices: np.ndarr
     return gaps, ok
 
 
-def smooth_part(model: BodyModel, values: np.ndarray, known: np.ndarray, smooth_m: float) -> np.ndarray:
-    """(N,) the smooth field s minimising sum_known (s - values)^2 + lam |grad s|^2 on the model's mesh graph
-    (lam = (smooth_m / median edge)^2) from values (N,) given where known (N,) bool; harmonic elsewhere."""
-    L, edge = graph_laplacian(model)
-    c = known.astype(np.float64)
-    M = sp.diags(c + 1e-9) + (smooth_m / edge) ** 2 * L
+def smooth_part(model: BodyModel, values: np.ndarray, known: np.ndarray, smooth_m: float | np.ndarray) -> np.ndarray:
+    """(N,) the smooth field s minimising sum_known (s - values)^2 + sum_edges lam_ij (s_i - s_j)^2 on the model's
+    mesh graph, lam_ij = (the larger smooth_m of i and j / the edge's rest length)^2 (smooth_m one scale or (N,)
+    per vertex, metres: the same scale on the coarse legs as on the fine face), from values (N,) given where
+    known (N,) bool; harmonic elsewhere."""
+    e, length = graph_edges(model)
+    n = model.n_vertices
+    lam = (np.broadcast_to(np.asarray(smooth_m, dtype=np.float64), (n,))[e].max(axis=1) / length) ** 2
+    A = sp.coo_matrix((lam, (e[:, 0], e[:, 1])), shape=(n, n))
+    A = (A + A.T).tocsr()
+    M = sp.diags(known.astype(np.float64) + 1e-9 + np.asarray(A.sum(axis=1)).ravel()) - A
     return ScalarFactor(M).solve(np.where(known, values, 0.0))
 
 
@@ -86,20 +87,21 @@ def near_tight(obj, smooth: np.ndarray, measured: np.ndarray) -> np.ndarray:
     return obj.geodesic.distance(tight) <= obj.s["detail_skin_m"]
 
 
-def detail_term(obj, body, under_cloth: np.ndarray, body_normals: np.ndarray) -> T.TermLin:
+def detail_term(obj, body, under_cloth: np.ndarray, body_normals: np.ndarray, smooth_m: np.ndarray) -> T.TermLin:
     """E_detail (module docstring) on the posed full body (body.vertices (N, 3), unit normals body_normals
-    (N, 3)) for the vertices under_cloth (N,) bool, l_detail = the objective's weights["detail"] over N."""
+    (N, 3)) for the vertices under_cloth (N,) bool, the gap's smooth part over smooth_m (N,) metres per vertex,
+    l_detail = the objective's weights["detail"] over N."""
     s, n = obj.s, obj.model.n_vertices
     gap, ok = np.zeros(n), under_cloth.copy()
     idx = np.flatnonzero(under_cloth)
     if len(idx):
         gap[idx], ok[idx] = normal_gaps(obj.index, obj.scan_normals, body.vertices[idx], body_normals[idx],
                                         int(s["detail_neighbours"]), float(s["normal_min_dot"]))
-        smooth = smooth_part(obj.model, gap, ok, float(s["detail_smooth_m"]))
+        smooth = smooth_part(obj.model, gap, ok, smooth_m)
         band = near_tight(obj, smooth, ok)
         if band.any():
             ok &= ~band
-            smooth = smooth_part(obj.model, gap, ok, float(s["detail_smooth_m"]))
+            smooth = smooth_part(obj.model, gap, ok, smooth_m)
         gap -= smooth
     idx = np.flatnonzero(ok)
     v, normals, delta = body.vertices[idx], body_normals[idx], gap[idx]

@@ -201,6 +201,12 @@ def fit_scales(model: BodyModel, s: dict) -> np.ndarray | None:
     return part_values(model, s["fit_sigma_part_m"], s["fit_sigma_m"], "fit_sigma_part_m")
 
 
+def detail_scales(model: BodyModel, s: dict) -> np.ndarray:
+    """(N,) E_detail's smoothing scale per vertex (m): solver.detail_smooth_m, the larger of it and
+    solver.detail_smooth_part_m on those parts."""
+    return part_values(model, s["detail_smooth_part_m"], s["detail_smooth_m"], "detail_smooth_part_m")
+
+
 def part_values(model: BodyModel, values: dict, base: float, key: str) -> np.ndarray:
     """(N,) a per-vertex setting from a per-part mapping of the spec (solver.`key`): values[group] on the
     model's semantic groups (the larger of it and base), base elsewhere; cached per model and setting (read
@@ -321,7 +327,7 @@ def data_terms(obj: Objective, body, sigma: float, reverse: bool, vertex_ids: np
         under = near & ~obj.scan_is_skin[idx] & (d_geo > s["detail_skin_m"])
         if s["cloth_normal_min_dot"] is not None:
             under &= np.einsum("ic,ic->i", body_normals, normals) > s["cloth_normal_min_dot"]
-        out.append(detail_term(obj, body, under, body_normals))
+        out.append(detail_term(obj, body, under, body_normals, detail_scales(obj.model, s)))
     return out
 
 
