@@ -145,8 +145,12 @@ solver:
     passes: 2
     candidates: 3
     # a cold start ending above this energy (without the reverse term) is fitted once more from its own
-    # trunk with the limbs searched again, the lower energy kept (README, "cold starts in any pose")
+    # trunk with the limbs searched again and from its limb pass (each limb searched on the others, on
+    # the fit and its runner-up trunks), the lower energy kept (README, "cold starts in any pose")
     second_look_energy: 0.9
+    # a limb-pass fit is kept only when its energy is 5% lower: a runner-up trunk's fit can end at about
+    # the same energy in a wrong pose (a naked random pose: 2.80 against 2.83, 16 mm against 4.5)
+    second_look_margin: 0.05
     limbs:
       arm:
         joints: [left_shoulder, left_elbow, left_wrist]

@@ -153,7 +153,8 @@ keys:
           refine_rounds: {type: int, min: 0, required: true, doc: local refinement rounds of a limb}
           passes: {type: int, min: 1, required: true, doc: passes over the spine and limbs (later passes refine locally)}
           candidates: {type: int, min: 1, required: true, doc: best hypotheses handed to the LM fit, which keeps the lowest energy}
-          second_look_energy: {type: number, min: 0, default: .inf, doc: "a cold start whose fit ends above this energy (without the reverse term) is fitted once more from its own trunk with the limbs searched again (toolkit.fit.init.second_look); the lower energy is kept"}
+          second_look_energy: {type: number, min: 0, default: .inf, doc: "a cold start whose fit ends above this energy (without the reverse term) is fitted again from the second look's starts in turn while its energy stays above this: its own trunk with the limbs searched again, then itself and its best runner-up trunk with each limb searched again on the others (toolkit.fit.init.second_look); a lower energy is kept"}
+          second_look_margin: {type: number, min: 0, default: 0.0, doc: "a second-look fit after the first (the limb passes) replaces the fit only when its energy is lower by this share"}
           limbs:
             type: map
             required: true

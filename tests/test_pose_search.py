@@ -173,32 +173,68 @@ def test_candidates_are_compared_without_the_reverse_term():
     assert comparable_energy(terms) == 1.25
 
 
+LIMB_ENDS = ("left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_knee", "right_knee", "left_ankle",
+             "right_ankle")
+
+
+def _random_scene(model):
+    """A random pose (J, 3) of the mean shape, 6000 points on it standing on y = 0, its translation (3,)."""
+    rng = np.random.default_rng(5)
+    pose = family_pose("random", rng, model.rest_joints())
+    points, _ = _cloud(model, pose, 6000, rng)
+    return pose, points, np.array([0.0, -pose_body(model, pose, np.zeros(3)).vertices[:, 1].min(), 0.0])
+
+
+def _limb_ends(model, pose, trans):
+    """(8, 3) the LIMB_ENDS joints of the mean shape posed by pose (J, 3), trans (3,)."""
+    return pose_body(model, pose, trans).joints[[model.joint_names.index(n) for n in LIMB_ENDS]]
+
+
+def _turned(pose, joint, rotvec):
+    """pose (J, 3) with one joint's rotation turned by rotvec (3,) (in its parent's frame)."""
+    from scipy.spatial.transform import Rotation
+
+    out = pose.copy()
+    out[joint] = (Rotation.from_rotvec(rotvec) * Rotation.from_rotvec(pose[joint])).as_rotvec()
+    return out
+
+
 def test_search_limbs_finds_the_limbs_on_a_fitted_trunk(model, spec):
     """A cold start's second look: a state with the true trunk but every limb turned far off (a wrong
     basin) gets its limbs back from search_limbs: elbows, wrists, knees and ankles within 5 cm."""
-    from scipy.spatial.transform import Rotation
-
     from toolkit.fit.terms import BodyState
 
-    rng = np.random.default_rng(5)
+    pose, points, trans = _random_scene(model)
     beta = np.zeros(model.n_betas)
-    pose = family_pose("random", rng, model.rest_joints(beta))
-    points, V = _cloud(model, pose, 6000, rng)
-    trans = np.array([0.0, -pose_body(model, pose, np.zeros(3)).vertices[:, 1].min(), 0.0])
     s = spec["solver"]["pose_search"]
-    body = ps.part_body(model, beta, s)
-    wrong = pose.copy()
-    for _, _, limb in body.limbs:
-        wrong[limb.root] = (Rotation.from_rotvec([0.0, 0.0, 2.0]) * Rotation.from_rotvec(pose[limb.root])).as_rotvec()
-    state = BodyState(wrong, trans, beta, np.zeros((model.n_vertices, 3)))
-    found = ps.search_limbs(points, model, state, s)
-    ends = [model.joint_names.index(n) for n in ("left_elbow", "right_elbow", "left_wrist", "right_wrist",
-                                                 "left_knee", "right_knee", "left_ankle", "right_ankle")]
-    truth = pose_body(model, pose, trans).joints[ends]
-    before = pose_body(model, wrong, trans).joints[ends]
-    after = pose_body(model, found.pose, found.trans).joints[ends]
-    assert np.linalg.norm(before - truth, axis=1).max() > 0.2
-    assert np.linalg.norm(after - truth, axis=1).max() < 0.05, np.linalg.norm(after - truth, axis=1)
+    wrong = pose
+    for _, _, limb in ps.part_body(model, beta, s).limbs:
+        wrong = _turned(wrong, limb.root, [0.0, 0.0, 2.0])
+    found = ps.search_limbs(points, model, BodyState(wrong, trans, beta, np.zeros((model.n_vertices, 3))), s)[0]
+    truth = _limb_ends(model, pose, trans)
+    assert np.linalg.norm(_limb_ends(model, wrong, trans) - truth, axis=1).max() > 0.2
+    after = np.linalg.norm(_limb_ends(model, found.pose, found.trans) - truth, axis=1)
+    assert after.max() < 0.05, after
+
+
+def test_limb_pass_keeps_the_right_limbs_and_takes_the_runner_up_trunk(model, spec):
+    """The second look's limb pass: a fit with the pelvis turned 140 degrees (a wrong trunk) and a
+    runner-up with the true trunk but one arm turned far off: one of the states search_limbs returns (the
+    last) is the runner-up's trunk with that arm found again (elbows, wrists, knees and ankles within
+    5 cm)."""
+    from toolkit.fit.terms import BodyState
+
+    pose, points, trans = _random_scene(model)
+    beta, zero = np.zeros(model.n_betas), np.zeros((model.n_vertices, 3))
+    one_arm = _turned(pose, model.joint_names.index("right_shoulder"), [0.0, 0.0, 2.0])
+    turned = _turned(pose, 0, [0.0, np.deg2rad(140), 0.0])
+    found = ps.search_limbs(points, model, BodyState(turned, trans, beta, zero), spec["solver"]["pose_search"],
+                            others=[BodyState(one_arm, trans, beta, zero)])
+    assert [np.allclose(f.pose[0], pose[0]) for f in found] == [False] * (len(found) - 1) + [True]
+    truth = _limb_ends(model, pose, trans)
+    assert np.linalg.norm(_limb_ends(model, one_arm, trans) - truth, axis=1).max() > 0.2
+    off = np.linalg.norm(_limb_ends(model, found[-1].pose, found[-1].trans) - truth, axis=1)
+    assert off.max() < 0.05, off
 
 
 def test_untwisted_trunks_face_one_way(model, spec):
@@ -248,3 +284,42 @@ def test_second_look_keeps_the_lower_energy(model, spec):
         fits[threshold] = register_frame(scan, model, spec["weights"], settings)
     assert comparable_fit_energy(fits[0.0]) <= comparable_fit_energy(fits[np.inf]) + 1e-12
     assert fits[0.0].iterations > fits[np.inf].iterations
+
+
+def test_second_look_tries_its_starts_in_turn(model, spec, monkeypatch):
+    """The second look fits its starts one at a time while the energy stays above second_look_energy:
+    the first start's fit is kept when lower, a limb pass's only when lower by second_look_margin."""
+    import copy
+
+    from toolkit.fit import stages
+    from toolkit.fit.frame import FrameFit
+    from toolkit.scan import Scan
+    from toolkit.scan.normals import estimate_point_normals
+
+    rng = np.random.default_rng(11)
+    points, V = _cloud(model, np.zeros((model.n_joints, 3)), 2000, rng)
+    scan = Scan(points=points, faces=None, normals=estimate_point_normals(points), path="cloud")
+    settings = copy.deepcopy(spec["solver"])
+    settings["pose_search"].update(second_look_energy=0.9, second_look_margin=0.05)
+
+    def run(energies, looks=3):
+        """The energy register_frame ends at and the fits it ran, fits ending at `energies` in turn."""
+        left = list(energies)
+
+        def fake_solve(*args, **kwargs):
+            return FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=np.zeros(model.n_betas),
+                            T_Est=V, vertices=V, faces=model.f, energies={"total": left.pop(0), "skin_reverse": 0.0},
+                            iterations=1)
+
+        monkeypatch.setattr(stages, "registration_start", lambda obj, *a: ([None], obj, False, 0))
+        monkeypatch.setattr(stages, "second_look", lambda obj, scan, fit: [None] * looks)
+        monkeypatch.setattr(stages, "solve", fake_solve)
+        fit = stages.register_frame(scan, model, spec["weights"], settings)
+        return fit.energies["total"], fit.iterations
+
+    assert run([0.8]) == (0.8, 1)  # good enough: no second look
+    assert run([2.0, 1.5, 1.45], looks=2) == (1.5, 3)  # a limb pass 3% lower is not kept
+    assert run([2.0, 1.5, 1.45, 1.0]) == (1.0, 4)  # the runner-up's pass, far lower, is
+    assert run([2.0, 1.99, 3.0, 3.0]) == (1.99, 4)  # the first start's fit is kept when lower at all
+    assert run([2.0, 0.85, 0.1]) == (0.85, 2)  # below the threshold after the first start: done
+    assert run([2.0, 2.1, 1.95, 0.5]) == (0.5, 4)

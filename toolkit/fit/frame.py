@@ -38,7 +38,8 @@ SETTLE_DAMPING = 0.1
 class FrameFit:
     """A fitted frame: pose (J, 3) axis-angle, trans (3,), beta (B,), T_Est (N, 3) rest-pose template,
     vertices (N, 3) posed T_Est, faces (F, 3), energies {term: weighted value, total}, iterations,
-    timings {stage: seconds}; metres."""
+    timings {stage: seconds}; metres. runner_ups: the globals-stage states (T.BodyState) of the other
+    first states, when a fit had several (an automatic cold start's second look searches them too; not saved)."""
 
     pose: np.ndarray
     trans: np.ndarray
@@ -49,6 +50,7 @@ class FrameFit:
     energies: dict = field(default_factory=dict)
     iterations: int = 0
     timings: dict = field(default_factory=dict)
+    runner_ups: list = field(default_factory=list)
 
     def save(self, path: str | Path, units: str = "m", ply: bool = True) -> None:
         """Write `path` (.npz, metres) and, with ply, the posed mesh beside it (.ply, in `units` 'm' or 'mm')."""
@@ -211,14 +213,14 @@ def solve(obj: Objective, coarse: Objective, starts: list[T.BodyState], warm: bo
           evaluations: int = 0, settle: bool = False) -> FrameFit:
     """Both stages from first states `starts` (`evaluations` spent finding them), timed by `clock`: the
     globals stage from each (settle: `globals_stages`), the free-form stage from the one whose globals end
-    with the lowest energy; the FrameFit."""
-    n_globals, best = 0, None
+    with the lowest energy; the FrameFit (the others' globals states its runner_ups)."""
+    n_globals, ends = 0, []
     for start in starts:
         state, energy, n = globals_stages(obj, coarse, start, warm, settle)
         n_globals += n
-        if best is None or energy < best[1]:
-            best = (state, energy)
-    state = best[0]
+        ends.append((energy, state))
+    best = min(range(len(ends)), key=lambda k: ends[k][0])
+    state = ends[best][1]
     clock.lap("globals")
     state, terms, n_free = free_form_stage(obj, state, warm)
     clock.lap("free_form")
@@ -227,4 +229,4 @@ def solve(obj: Objective, coarse: Objective, starts: list[T.BodyState], warm: bo
     posed = pose_body(model, state.pose, state.trans, state.beta, T_est)
     return FrameFit(pose=state.pose, trans=state.trans, beta=state.beta, T_Est=T_est, vertices=posed.vertices,
                     faces=model.f.copy(), energies=energies(terms), iterations=evaluations + n_globals + n_free,
-                    timings=clock.timings())
+                    timings=clock.timings(), runner_ups=[s for k, (_, s) in enumerate(ends) if k != best])

@@ -14,8 +14,9 @@
   contact, a palm on the hip, as unexplained).
 
 - `second_look`: an automatic cold start's fit that looks bad, its limbs searched again on its fitted
-  trunk (and, when the spine twists far, on that trunk untwisted): the start of one more fit
-  (toolkit.fit.stages.register_frame keeps the lower energy).
+  trunk (and, when the spine twists far, on that trunk untwisted), and each limb searched again on the
+  others on the fit and its best runner-up trunk: the starts of more fits, tried in turn
+  (toolkit.fit.stages.register_frame keeps a lower energy).
 
 `registration_start` chooses among them for stage 1 and returns the objective a cold start aligns with
 first (every point skin; toolkit.fit.objective.all_skin_objective).
@@ -158,18 +159,20 @@ def automatic(coarse: Objective, scan: Scan, beta: np.ndarray, skin: np.ndarray)
     return [states[k] for k in keep], n
 
 
-def second_look(obj: Objective, scan: Scan, fit) -> T.BodyState:
-    """The first state of a cold start's second fit: the fit's (FrameFit) trunk, translation and shape with
-    its limbs searched again from scratch (toolkit.fit.pose_search.search_limbs, on the scan's points near
-    the person). The root stage's trunk is coarse and a limb searched on a wrong trunk takes a wrong basin
-    (a clothed squat's right arm 105 degrees off, 21.6 mm); on the fitted trunk the search finds it."""
+def second_look(obj: Objective, scan: Scan, fit) -> list[T.BodyState]:
+    """The first states of a cold start's second fits (FrameFit `fit`), in the order they are tried: its
+    trunk, translation and shape with its limbs searched again from scratch, then the fit itself and its
+    best runner-up trunk with each limb searched again on the others (toolkit.fit.pose_search.search_limbs,
+    on the scan's points near the person). The root stage's trunk is coarse and a limb searched on a wrong
+    trunk takes a wrong basin (a clothed squat's right arm 105 degrees off, 21.6 mm); on the fitted trunk
+    the search finds it."""
     from toolkit.fit.pose_search import search_limbs
 
     model = obj.model
     near = _near_person(scan.points)
     state = T.BodyState(fit.pose, fit.trans, fit.beta, np.zeros((model.n_vertices, 3)))
     return search_limbs(scan.points[near], model, state, obj.s["pose_search"],
-                        normals=scan.normals[near] * obj.scan_is_skin[near, None])
+                        normals=scan.normals[near] * obj.scan_is_skin[near, None], others=fit.runner_ups)
 
 
 def registration_start(obj: Objective, scan: Scan, previous: FrameFit | None,

@@ -24,7 +24,8 @@ coarse to fine over the kinematic tree, every stage scoring all its candidates i
 4. the spine and limbs again (`passes`), each refined against the others' found poses.
 
 `search_limbs` is a cold start's second look when its fit looks bad: the limbs searched again on the
-fitted trunk (toolkit.fit.init.second_look).
+fitted trunk, and each limb searched again with the others held on the fit and its runner-up trunks
+(toolkit.fit.init.second_look).
 
 Only the parts a stage moves are re-scored; the coverage of the scan by the parts held fixed is
 computed once per stage. Settings: the data spec's `solver.pose_search`.
@@ -593,30 +594,62 @@ def _untwisted(body: PartBody, R: np.ndarray) -> list[np.ndarray]:
     return [R, pelvis, upper]
 
 
+def _limb_pass(sc: _Scorer, R: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, float]:
+    """Each limb of hypothesis R (J, 3, 3), trans (3,) searched again from scratch with the rest of the body
+    held as found (the limbs already posed), its new pose kept when the whole-body energy drops: (R, energy)."""
+    e = float(sc.total(R[None], trans[None])[0])
+    for kind, side, limb in sc.body.limbs:
+        new = _limb_stage(sc, R, trans, kind, side, limb, False)
+        e_new = float(sc.total(new[None], trans[None])[0])
+        if e_new < e:
+            R, e = new, e_new
+    return R, e
+
+
 def search_limbs(points: np.ndarray, model: BodyModel, state: BodyState, s: dict,
-                 normals: np.ndarray | None = None) -> BodyState:
-    """A fitted state's limbs searched again from scratch on its own trunk (root, spine, translation and
-    shape beta held; the limbs on the root first, then the others, then one refinement pass) and, when
-    its spine twists far, on its trunk untwisted both ways (`_untwisted`; there the spine bend is searched
-    again, neck and head start straight), the lowest-energy one returned: the second look of a cold start
-    that looks bad. The root stage's trunk is coarse (pelvis
-    tilt and spine bend 15-40 degrees off on the pose library's failures), and a limb searched on a wrong
-    trunk takes a wrong basin; on the fitted trunk the search finds it. points (P, 3), normals as in
-    `search`."""
+                 normals: np.ndarray | None = None, others: list[BodyState] = ()) -> list[BodyState]:
+    """A fitted state's limbs searched again, the first states of a cold start's second look when its fit
+    looks bad (toolkit.fit.init.second_look): the limbs searched from scratch on the state's own trunk,
+    then the state itself and the lowest-energy of the states `others` (the fit's runner-up trunks) after a
+    limb pass (`_limb_pass`: each limb searched again with the others held), each one unless the pass
+    changed nothing or a state before it is the same.
+
+    From scratch: root, spine, translation and shape beta held; the limbs on the root first, then the
+    others, then one refinement pass; and, when its spine twists far, the same on its trunk untwisted both
+    ways (`_untwisted`; there the spine bend is searched again, neck and head start straight); the
+    lowest-energy one. The root stage's trunk is coarse (pelvis tilt and spine bend 15-40 degrees off on
+    the pose library's failures), and a limb searched on a wrong trunk takes a wrong basin; on the fitted
+    trunk the search finds it. But with every limb reset a limb can take another's points (a clothed
+    squat's left arm 130 degrees off where the fit had it right), and the fit's runner-up may hold the
+    right trunk (a clothed random pose: the fit's pelvis 140 degrees off, the runner-up's right with one
+    arm wrong): the limb pass keeps what was right and searches each limb on the others. The search's
+    energy ranks these starts poorly (an arms-crossed pose: the runner-up's pass scores 0.38 and ends at
+    4.8 mm, the fit's 0.42 and 2.1 mm), so each is fitted in turn (toolkit.fit.stages.register_frame).
+    points (P, 3), normals as in `search`."""
     sc = _scorer(points, model, state.beta, s, normals)
     body = sc.body
     on_root = [(k, side, limb) for k, side, limb in body.limbs if limb.parent == 0]
-    others = [(k, side, limb) for k, side, limb in body.limbs if limb.parent != 0]
+    others_limbs = [(k, side, limb) for k, side, limb in body.limbs if limb.parent != 0]
     found = []
     for k, R in enumerate(_untwisted(body, Rotation.from_rotvec(state.pose).as_matrix())):
         R[_limb_parts(body) | (_spine_parts(body) & (k > 0))] = np.eye(3)
         R = _search_parts(sc, R, state.trans, on_root, k > 0)
-        R = _search_parts(sc, R, state.trans, others, False)
+        R = _search_parts(sc, R, state.trans, others_limbs, False)
         found.append(_search_parts(sc, R, state.trans, body.limbs, False, fine_only=True))
     found = np.stack(found)
     best = found[int(np.argmin(sc.total(found, np.repeat(state.trans[None], len(found), 0))))]
-    return BodyState(Rotation.from_matrix(best).as_rotvec(), state.trans.copy(), state.beta.copy(),
-                     np.zeros((model.n_vertices, 3)))
+    out = [BodyState(Rotation.from_matrix(best).as_rotvec(), state.trans.copy(), state.beta.copy(),
+                     np.zeros((model.n_vertices, 3)))]
+    passed = []
+    for c in (state, *others):
+        R0 = Rotation.from_rotvec(c.pose).as_matrix()
+        R, e = _limb_pass(sc, R0, c.trans)
+        passed.append((e, R, c, not np.array_equal(R, R0)))
+    for _, R, c, changed in passed[:1] + sorted(passed[1:], key=lambda p: p[0])[:1]:
+        pose = Rotation.from_matrix(R).as_rotvec()
+        if changed and not any(np.allclose(pose, o.pose) and np.allclose(c.trans, o.trans) for o in out):
+            out.append(BodyState(pose, c.trans.copy(), c.beta.copy(), np.zeros((model.n_vertices, 3))))
+    return out
 
 
 def search(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict,

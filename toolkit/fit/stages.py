@@ -31,8 +31,13 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
 
     An automatic cold start (no previous fit, no joints) on points labelled skin and cloth has a pose prior
     solver.cold_pose_prior_scale times wider. An automatic cold start whose fit looks bad (energy without the
-    reverse term above solver.pose_search.second_look_energy) is fitted once more from its own trunk with the
-    limbs searched again (toolkit.fit.init.second_look), and the lower energy kept."""
+    reverse term above solver.pose_search.second_look_energy) is fitted again from each of the second look's
+    starts in turn (toolkit.fit.init.second_look: its own trunk with the limbs searched again, then itself
+    and its best runner-up trunk with each limb searched again on the others), each fit on its own, until
+    the energy is no longer above the threshold: the first start's fit is kept when its energy is lower,
+    a later one only when lower by solver.pose_search.second_look_margin (a share: the fit of a runner-up
+    trunk can end at about the same energy in a wrong pose, a naked random pose 2.80 against 2.83 with the
+    pelvis 162 degrees off, 16 mm against 4.5)."""
     with solver_threads(settings):
         clock = Clock()
         automatic = previous is None and joints is None
@@ -45,11 +50,17 @@ def register_frame(scan: Scan, model: BodyModel, weights: dict, settings: dict, 
         clock.lap("init")
         # the automatic start's globals stage settles (toolkit.fit.frame.iterate), one from given joints does not
         fit = solve(obj, coarse, starts, warm, clock, n, settle=automatic)
-        if automatic and comparable_fit_energy(fit) > settings["pose_search"]["second_look_energy"]:
-            again = solve(obj, coarse, [second_look(obj, scan, fit)], False, clock, settle=True)
-            n_both = fit.iterations + again.iterations
-            fit = min((fit, again), key=comparable_fit_energy)
-            fit.iterations, fit.timings = n_both, clock.timings()
+        bad, margin = (float(settings["pose_search"][k]) for k in ("second_look_energy", "second_look_margin"))
+        if automatic and comparable_fit_energy(fit) > bad:
+            n_all = fit.iterations
+            for k, start in enumerate(second_look(obj, scan, fit)):
+                if comparable_fit_energy(fit) <= bad:
+                    break
+                again = solve(obj, coarse, [start], False, clock, settle=True)
+                n_all += again.iterations
+                if comparable_fit_energy(again) < (1.0 - margin * (k > 0)) * comparable_fit_energy(fit):
+                    fit = again
+            fit.iterations, fit.timings = n_all, clock.timings()
         return fit
 
 
