@@ -47,7 +47,13 @@ all_cloth_weights: {fit: 10, outside: 10, detail: 0.5}
 # to keep E_detail off the fast-changing gap at cuffs, collars and waistbands; vertices with a smooth gap
 # under 5 mm stand for skin there. With E_detail in the fusion: out of model 3.67 -> 3.46 and 3.40 -> 3.33 mm,
 # in model 2.45 -> 2.17 and 2.02 -> 2.00 (README, "Measured").
-all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms: 0.01, hands: 0.006},
+# feet: bare in the t-shirt outfit, in tight socks in the soccer outfit; out of model the ablation's feet sat 4-6 mm
+# inside the instep and heel. all_cloth_refine_weights: the refinement's E_fit and E_outside twice the fusion's
+# (as the method's refinement multiplies l_skin) and half its E_detail (which drew the body out under the loose
+# shorts' and trousers' folds in model). Together: out of model 3.39 -> 3.04 and 3.10 -> 2.89 mm, in model 2.20 ->
+# 2.22 and 1.97 -> 1.96 (README, "All cloth: the feet's longer reach").
+all_cloth_refine_weights: {fit: 20, outside: 20, detail: 0.25}
+all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms: 0.01, hands: 0.006, feet: 0.006},
                    refine_cpl_template: true, detail_tight_m: 0.005}
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
 # solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit

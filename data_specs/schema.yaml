@@ -60,7 +60,16 @@ keys:
       fit: {type: number, min: 0}
       cpl: {type: number, min: 0}
       prior: {type: number, min: 0}
-      detail: {type: number, min: 0, doc: "E_detail's weight (toolkit.fit.detail) in the ablation's fusion mesh and refinement (instead of refine.detail there; the method's fusion has none)"}
+      detail: {type: number, min: 0, doc: "E_detail's weight (toolkit.fit.detail) in the ablation's fusion mesh and refinement (instead of refine.detail there, unless all_cloth_refine_weights gives its own; the method's fusion has none)"}
+  all_cloth_refine_weights:
+    type: dict
+    default: {}
+    doc: weights that replace those of all_cloth_weights in the refinement stage of the all-cloth ablation
+    keys:
+      outside: {type: number, min: 0}
+      fit: {type: number, min: 0}
+      cpl: {type: number, min: 0}
+      detail: {type: number, min: 0, doc: "E_detail's weight in the ablation's refinement"}
   all_cloth_solver:
     type: dict
     default: {}

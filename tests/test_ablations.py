@@ -154,10 +154,10 @@ def _thicker_subject(model, rng: np.random.Generator, parts: list[str], mm: floa
 def _refined_all_cloth(model, spec: dict, scan: Scan, template: np.ndarray, beta: np.ndarray,
                        settings: dict) -> np.ndarray:
     """Vertices (N, 3) of the zero-pose refinement from template (N, 3) with every point cloth, the ablation's
-    weights and the given solver settings."""
+    refinement weights and the given solver settings."""
     start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=template,
                      vertices=template, faces=model.f)
-    weights = {**stage_weights(spec, True), "detail": spec["refine"]["detail"]}
+    weights = stage_weights(spec, True, refinement=True)
     labels = np.ones(scan.n_points, dtype=np.int64)
     return refine_frame(scan, model, labels, weights, settings, start, template, beta).vertices
 
@@ -180,6 +180,27 @@ def test_all_cloth_part_scales_bring_bare_forearms_and_hands_out_to_the_scan():
         inside[rule] = 0.007 - offsets[limbs].mean()
         assert offsets[under].mean() < 2e-3, (rule, offsets[under].mean())
     assert inside["parts"] < 4.5e-3 and inside["2 mm everywhere"] > 6e-3, inside
+
+
+def test_all_cloth_part_scales_bring_bare_feet_out_to_the_scan():
+    """Feet 6 mm thicker than the body the refinement starts from, bare, every point labelled cloth, cloth 3-20
+    mm thick elsewhere, 1 mm noise: with the spec's all-cloth scales (E_fit's robust scale longer on the feet
+    too) they come out over two fifths of the way to the skin; with the feet at the 2 mm scale under a fifth.
+    The body under the cloth stays within 2 mm of where it was."""
+    model, spec, rng = load_model("test"), load_spec("buff"), np.random.default_rng(3)
+    beta, body, n, feet, _, scan, bare_label = _thicker_subject(model, rng, ["feet"], 6.0)
+    ablation = stage_settings(spec, True)
+    parts = ablation["fit_sigma_part_m"]
+    assert parts["feet"] > ablation["fit_sigma_m"]
+    inside = {}
+    for rule, settings in (("parts", ablation),
+                           ("feet at 2 mm", {**ablation, "fit_sigma_part_m": {k: v for k, v in parts.items()
+                                                                              if k != "feet"}})):
+        vertices = _refined_all_cloth(model, spec, scan, body, beta, settings)
+        offsets = np.einsum("ic,ic->i", vertices - body, n)  # outwards of the start, m
+        inside[rule] = 0.006 - offsets[feet].mean()
+        assert offsets[bare_label > 0].mean() < 2e-3, (rule, offsets[bare_label > 0].mean())
+    assert inside["parts"] < 3.5e-3 and inside["feet at 2 mm"] > 4.8e-3, inside
 
 
 def test_all_cloth_refinement_keeps_the_fusion_shape_under_loose_cloth():

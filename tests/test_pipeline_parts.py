@@ -84,6 +84,10 @@ def test_all_cloth_ablation_takes_the_spec_all_cloth_weights():
     ablation = stage_weights(spec, True)
     assert ablation == {**spec["weights"], **spec["all_cloth_weights"]} and ablation["fit"] != 3
     assert ablation["outside"] == ablation["fit"] != spec["weights"]["outside"]
+    refinement = stage_weights(spec, True, refinement=True)
+    assert refinement == {**ablation, **spec["all_cloth_refine_weights"]}
+    assert refinement["fit"] == refinement["outside"] > ablation["fit"] and refinement["detail"] < ablation["detail"]
+    assert stage_weights(spec, False, refinement=True) == spec["weights"]  # the method's refinement: its own
     ablation["skin"] = -1.0
     assert spec["weights"]["skin"] == 100  # a copy
     assert stage_weights({"weights": {"fit": 3}, "all_cloth_weights": {}}, True) == {"fit": 3}

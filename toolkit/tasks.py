@@ -56,12 +56,15 @@ def fit_summary(fit: FrameFit, frame: int, seconds: float) -> dict:
     return {"frame": frame, "seconds": seconds, "energies": fit.energies, "iterations": fit.iterations}
 
 
-def stage_weights(spec: dict, all_cloth: bool) -> dict:
+def stage_weights(spec: dict, all_cloth: bool, refinement: bool = False) -> dict:
     """The objective weights of the fusion and refinement stages: the spec's, with its
-    `all_cloth_weights` on top in the all-cloth ablation (a copy)."""
+    `all_cloth_weights` on top in the all-cloth ablation, and its `all_cloth_refine_weights` on top of
+    those in the ablation's refinement (a copy)."""
     weights = dict(spec["weights"])
     if all_cloth:
         weights.update(spec["all_cloth_weights"])
+        if refinement:
+            weights.update(spec["all_cloth_refine_weights"])
     return weights
 
 
@@ -315,13 +318,14 @@ def refine_frames(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mo
                   use_fusion: bool, force: bool) -> list[dict]:
     """Stage 5 task: per-frame detailed bodies T_Est^k from T_Fu (or the frame's own registration
     shape without fusion) and theta_k, with the labels, l_skin x refine factor and E_detail of weight
-    refine.detail (the weights' own, all_cloth_weights.detail, in the all-cloth ablation); with the spec's
+    refine.detail (the weights' own in the all-cloth ablation: all_cloth_refine_weights over
+    all_cloth_weights, `stage_weights`); with the spec's
     `refine.free_pose` the pose moves too, held by the given landmarks
     (init_joints.npz) if any.
     Also writes T_Fu posed in each frame (in the refined pose with free_pose)."""
     seq = ref.open()
     model, spec = cached_model(model_name), ref.spec
-    weights = stage_weights(spec, all_cloth)
+    weights = stage_weights(spec, all_cloth, refinement=True)
     weights["skin"] *= spec["refine"]["skin_factor"]
     weights.setdefault("detail", spec["refine"]["detail"])
     settings = stage_settings(spec, all_cloth)
