@@ -58,9 +58,10 @@ all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms:
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
 # solver.detail_smooth_m (5 cm): out-of-model detailed t-shirt and long pants 2.78 -> 2.12 mm, soccer outfit
 # 2.42 -> 1.94, in model 1.83 -> 1.68 and 1.55 -> 1.41 (README, "Measured"). 0.75 since its smoothing scale is
-# in metres and longer on the torso (solver.detail_smooth_part_m; README, "E_detail per body part"); 1 was better
-# out of model (t-shirt 2.21 mm), the in-model soccer outfit's legs worse (1.35 mm, 1.29 with 0.75, 1.23 before)
-refine: {skin_factor: 10, detail: 0.75}
+# in metres and longer on the torso (solver.detail_smooth_part_m; README, "E_detail per body part"). 0.4 since the
+# fusion mesh has E_detail too (fusion.detail below) and carries the shape the frames share: with 0.75 there
+# the in-model t-shirt sequence lost (detailed 1.61 -> 1.66 mm, legs 2.80 -> 2.97), with 0.5 1.62, 0.45 1.615
+refine: {skin_factor: 10, detail: 0.4}
 solver:
   length_unit_m: 0.05
   sigma_m: [0.1, 0.05, 0.03]
@@ -189,8 +190,14 @@ cleaning:
   seed: 0
 # fusion from the mean shape as well: the registrations' betas (fitted to the clothed scans as if naked) start
 # it at loose cloth, where E_fit may hold it (out-of-model t-shirt and long pants: torso 6.4 -> 5.8 mm); the mean
-# shape alone can end in a worse minimum when the person is far from it, so the fit of lower energy is kept
-fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean, registrations]}
+# shape alone can end in a worse minimum when the person is far from it, so the fit of lower energy is kept.
+# detail: E_detail in the fusion mesh (toolkit.fit.detail; refine.detail's 0.75 -> 0.4 with it): the fusion mesh
+# takes the cloth's shape at scales under 5 cm (10 cm on the torso) where the shape space cannot express the
+# person, the legs and torso of an out-of-model subject under the shirt and trousers (fusion 3.09 -> 2.24 mm,
+# legs 4.99 -> 3.28, torso 6.72 -> 4.11); detailed out of model 2.25 -> 2.17 and 1.85 -> 1.83 mm, in model 1.61
+# -> 1.61 and 1.37 -> 1.33 (README, "E_detail per body part"). 0.4-0.6 about the same; 0.25 and 0.75 with the
+# refinement's 0.75 lost in model (1.65, 1.66 mm)
+fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean, registrations], detail: 0.5}
 segmentation:
   fit_points: 20000
   max_modes: 8

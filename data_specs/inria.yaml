@@ -45,7 +45,8 @@ initialisation: {landmarks: true, smooth_s: 0.025}
 # wide clothing swings: the more frames unposed into the fusion scan, the closer its inner envelope to the
 # body (every frame of a 20 fps selection instead of one every 1/3 s; synthetic wide, 0.5 s, every third
 # frame: 10 frames instead of 2, detailed landmark error 12.4 -> 11.6 mm)
-fusion: {sample_period_s: 0.05, start_shapes: [registrations]}
+# E_detail in the fusion mesh left out as in the refinement (BUFF's fusion.detail)
+fusion: {sample_period_s: 0.05, start_shapes: [registrations], detail: 0}
 eval:
   metric: landmark_to_body
   bidirectional: false

@@ -60,7 +60,7 @@ keys:
       fit: {type: number, min: 0}
       cpl: {type: number, min: 0}
       prior: {type: number, min: 0}
-      detail: {type: number, min: 0, doc: "E_detail's weight (toolkit.fit.detail) in the ablation's fusion mesh and refinement (instead of refine.detail there, unless all_cloth_refine_weights gives its own; the method's fusion has none)"}
+      detail: {type: number, min: 0, doc: "E_detail's weight (toolkit.fit.detail) in the ablation's fusion mesh and refinement (instead of refine.detail and fusion.detail there, unless all_cloth_refine_weights gives the refinement its own)"}
   all_cloth_refine_weights:
     type: dict
     default: {}
@@ -86,7 +86,7 @@ keys:
     doc: per-frame detail refinement
     keys:
       skin_factor: {type: number, min: 0, required: true, doc: l_skin multiplier}
-      detail: {type: number, min: 0, default: 0, doc: "l_detail, the weight of E_detail (toolkit.fit.detail) in the refinement (the only stage with it): body vertices under cloth pulled along their normals by the short-scale part of their gap to the cloth (the gap less its smooth part over solver.detail_smooth_m), so the body takes the cloth's shape at short scales; 0 = off"}
+      detail: {type: number, min: 0, default: 0, doc: "l_detail, the weight of E_detail (toolkit.fit.detail) in the refinement (fusion.detail in the fusion mesh): body vertices under cloth pulled along their normals by the short-scale part of their gap to the cloth (the gap less its smooth part over solver.detail_smooth_m), so the body takes the cloth's shape at short scales; 0 = off"}
       free_pose: {type: bool, default: false, doc: the refinement also moves pose and translation from the registration's (untextured scans, whose registration had no skin to align to)}
   solver:
     type: dict
@@ -197,6 +197,7 @@ keys:
     required: true
     keys:
       sample_period_s: {type: number, min: 0, required: true, doc: one frame every this many seconds goes into the fusion scan}
+      detail: {type: number, min: 0, default: 0, doc: "E_detail's weight (toolkit.fit.detail) in the method's fusion mesh (the all-cloth ablation's is all_cloth_weights.detail); 0 = none"}
       start_shapes: {type: list, items: {type: str, enum: [mean, registrations]}, default: [registrations], doc: "the fusion mesh is fitted from each of these betas and the fit of lowest energy kept: mean, the model's mean shape; registrations, the mean of the registrations' betas (fitted to the clothed scans as if naked, so too fat by the clothing: E_fit's robust cost may then hold the body at loose cloth)"}
   segmentation:
     type: dict

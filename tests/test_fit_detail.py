@@ -97,13 +97,11 @@ def test_detail_scales_per_body_part(model):
         detail_scales(model, {"detail_smooth_m": 0.05, "detail_smooth_part_m": {"belly": 0.1}})
 
 
-def test_detail_term_carries_a_belly_through_the_cloth(model):
-    """A body with a 15 mm belly the shape space cannot express, under cloth 3-20 mm thick whose belly
-    is 15 cm from any skin: refined from the shape space's body without E_detail the body keeps its flat
-    front; with it the belly shows through the cloth and is recovered, the body as a whole about as near the
-    truth (the fast change of this cloth's thickness near skin comes through a little: E_detail's 2 cm band,
-    solver.detail_skin_m, is under one edge of this coarse mesh, 4-6 cm: 1.16 times the error without the
-    term, under 1.1 with a 4 cm band)."""
+def _belly_scan(model):
+    """A body with a 15 mm belly the shape space cannot express (its part in the shape space taken out) in
+    the zero pose, under cloth 3-20 mm thick (bm_fit.cloth_thickness), the belly 15 cm from any skin: (beta,
+    the shape space's body M(beta, 0), the true body, the belly's height (N,) m, vertex labels, the scan's
+    point labels, the scan of the cloth)."""
     rng = np.random.default_rng(1)
     beta = 0.5 * rng.normal(size=model.n_betas)
     rest = model.rest_shape(beta)
@@ -121,6 +119,40 @@ def test_detail_term_carries_a_belly_through_the_cloth(model):
     pts, face, bary = sample_surface(outer, model.f, 8000, rng)
     labels = vlabel[model.f[face]][np.arange(len(pts)), np.argmax(bary, axis=1)]
     scan = Scan(points=pts, faces=None, normals=face_normals(outer, model.f)[face])
+    return beta, rest, body, blob, vlabel, labels, scan
+
+
+def test_fusion_mesh_takes_the_cloths_shape_with_e_detail(model):
+    """The method's fusion mesh has E_detail (fusion.detail; README, "E_detail per body part"): fitted from
+    the true shape coefficients to cloth 3-20 mm thick over a body with a belly the shape space cannot
+    express, its vertices under the cloth end 3.1 mm from the true body without the term (along the
+    normals, mean), 1.4 mm with it; the all-cloth ablation keeps its own weight (all_cloth_weights.detail)."""
+    from toolkit.fit.stages import fit_fusion_mesh
+    from toolkit.tasks import fusion_weights, stage_settings
+
+    weights = fusion_weights(BUFF, False)
+    assert weights["detail"] == BUFF["fusion"]["detail"] > 0
+    assert fusion_weights(BUFF, True)["detail"] == BUFF["all_cloth_weights"]["detail"]
+    assert "detail" not in BUFF["weights"]  # the registration has none
+    beta, rest, body, blob, vlabel, labels, scan = _belly_scan(model)
+    n, cloth = vertex_normals(body, model.f), vlabel > 0
+    settings = dict(stage_settings(BUFF, False), detail_smooth_m=0.15)  # the test model is coarse
+    missed = {}
+    for weight in (0.0, weights["detail"]):
+        fit = fit_fusion_mesh(scan, model, labels, {**weights, "detail": weight}, settings, beta=beta)
+        missed[weight] = np.abs(np.einsum("ic,ic->i", fit.vertices - body, n))[cloth].mean()
+        assert (fit.energies["detail"] > 0) == (weight > 0)
+    assert missed[weights["detail"]] < 0.6 * missed[0.0], missed
+
+
+def test_detail_term_carries_a_belly_through_the_cloth(model):
+    """A body with a 15 mm belly the shape space cannot express, under cloth 3-20 mm thick whose belly
+    is 15 cm from any skin: refined from the shape space's body without E_detail the body keeps its flat
+    front; with it the belly shows through the cloth and is recovered, the body as a whole about as near the
+    truth (the fast change of this cloth's thickness near skin comes through a little: E_detail's 2 cm band,
+    solver.detail_skin_m, is under one edge of this coarse mesh, 4-6 cm: 1.16 times the error without the
+    term, under 1.1 with a 4 cm band)."""
+    beta, rest, body, blob, vlabel, labels, scan = _belly_scan(model)
     start = FrameFit(pose=np.zeros((model.n_joints, 3)), trans=np.zeros(3), beta=beta, T_Est=rest, vertices=rest,
                      faces=model.f)
     belly = (blob > 0.5 * blob.max()) & (vlabel > 0)

@@ -68,6 +68,14 @@ def stage_weights(spec: dict, all_cloth: bool, refinement: bool = False) -> dict
     return weights
 
 
+def fusion_weights(spec: dict, all_cloth: bool) -> dict:
+    """The objective weights of the fusion mesh: `stage_weights`, with E_detail of weight `fusion.detail`
+    unless they give it one (all_cloth_weights.detail in the all-cloth ablation)."""
+    weights = stage_weights(spec, all_cloth)
+    weights.setdefault("detail", spec["fusion"]["detail"])
+    return weights
+
+
 def stage_settings(spec: dict, all_cloth: bool) -> dict:
     """The solver settings of the fusion and refinement stages: the spec's `solver:`, with its
     `all_cloth_solver` on top in the all-cloth ablation (a copy there)."""
@@ -307,7 +315,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mod
     t0 = time.perf_counter()
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(layout.fusion_scan))
-    fu = fusion_mesh_from(canon, model, fused.labels, stage_weights(spec, all_cloth), stage_settings(spec, all_cloth),
+    fu = fusion_mesh_from(canon, model, fused.labels, fusion_weights(spec, all_cloth), stage_settings(spec, all_cloth),
                           fusion_start_shapes(spec["fusion"], betas))
     fu.save(layout.fusion_mesh, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,

@@ -23,9 +23,10 @@ buttock or a thigh muscle shows through. E_detail takes that part and no more:
   fast), and those within detail_skin_m of them along the body are left out too (the smooth part then
   taken over the rest).
 
-On the fusion scan (a few frames unposed into one cloud) the same term made the fusion mesh better but
-the refinement from it worse than with the term in the refinement alone (README, "Measured"); the all-cloth
-ablation, whose refinement keeps the fusion mesh's shape (solver.refine_cpl_template), has it in both.
+The fusion mesh has the term too (fusion.detail, on the fusion scan: a few frames unposed into one cloud), so
+its shape under cloth follows the cloth's at short scales where the model's shape space cannot (an
+out-of-model subject's thighs and torso), and the refinement, with a smaller refine.detail, adds each frame's
+(README, "E_detail per body part"); the all-cloth ablation has all_cloth_weights.detail in both.
 """
 
 from __future__ import annotations

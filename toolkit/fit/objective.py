@@ -9,7 +9,7 @@
 - E_fit: body vertices pulled to the cloth, weighted per vertex by exp(-d_geo / tau), d_geo the
   geodesic distance on the body from the vertices whose nearest scan point is skin (`cloth_weights`),
   Geman-McClure robust at solver.fit_sigma_m, longer on the parts of solver.fit_sigma_part_m (`fit_scales`).
-- E_detail (in the refinement, l_detail = refine.detail, and in the all-cloth fusion; toolkit.fit.detail): the
+- E_detail (in the refinement, l_detail = refine.detail, and in the fusion mesh, fusion.detail; toolkit.fit.detail): the
   same vertices pulled along their normals by the short-scale part of their gap to the cloth, so the body takes
   the cloth's shape at scales shorter than solver.detail_smooth_m (a belly under a shirt), not its distance.
 - E_cpl: T_Est coupled to the model's own shape M(beta, 0) on the mesh edges and vertices,
