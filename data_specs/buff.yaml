@@ -35,8 +35,10 @@ weights: {skin: 100, outside: 100, fit: 3, cpl: 1, prior: 0.1}
 # (README, "Measured"); scales of 3-10 mm or weights of 30 drew the body into loose trousers.
 # detail: E_detail in the ablation's fusion mesh too (and refine.detail's 0.5 in its refinement): the fusion
 # mesh takes the cloth's short-scale shape (out-of-model bellies, muscles), the refinement keeps it
-# (refine_cpl_template below).
-all_cloth_weights: {fit: 10, outside: 10, detail: 0.5}
+# (refine_cpl_template below). prior: E_prior 0.09 instead of 0.1; pose is held in the fusion mesh and the
+# refinement holds pose and beta, so this loosens only the fusion mesh's beta ~ N(0, I), which lets the shape reach
+# further to an out-of-model subject's thicker legs (numbers at all_cloth_refine_weights below).
+all_cloth_weights: {fit: 10, outside: 10, detail: 0.5, prior: 0.09}
 # Out of model the ablation's fusion mesh still sat at the inner edge of the bare forearms' and hands' points,
 # 5-8 mm inside most of them (its shape, the same in every frame) beyond the 2 mm scale's reach: E_fit's scale is
 # longer on the head, forearms and hands (fit_sigma_part_m; body parts the outfits leave bare, no labels): out of
@@ -51,8 +53,16 @@ all_cloth_weights: {fit: 10, outside: 10, detail: 0.5}
 # inside the instep and heel. all_cloth_refine_weights: the refinement's E_fit and E_outside twice the fusion's
 # (as the method's refinement multiplies l_skin) and half its E_detail (which drew the body out under the loose
 # shorts' and trousers' folds in model). Together: out of model 3.39 -> 3.04 and 3.10 -> 2.89 mm, in model 2.20 ->
-# 2.22 and 1.97 -> 1.96 (README, "All cloth: the feet's longer reach").
-all_cloth_refine_weights: {fit: 20, outside: 20, detail: 0.25}
+# 2.22 and 1.97 -> 1.96 (README, "All cloth: the feet's longer reach"). Then (main at 82693d3, whose own whole runs
+# gave 3.00 / 2.77, 2.22 / 1.93 mm): the fusion mesh's shape prior 0.09 (all_cloth_weights.prior) and the
+# refinement's E_detail 0.25 -> 0.15 (on top of the fusion mesh's 0.5; in model the legs under the shorts less
+# drawn out) together: out of model 3.00 -> 2.92 and 2.77 -> 2.75 mm, in model 2.22 -> 2.12 and 1.93 -> 1.91
+# (README, "All cloth: a looser shape prior, less per-frame detail"; the prior 0.08 and 0.07 2.98 / 2.73, 2.13 /
+# 1.91 and 2.96 / 2.72, 2.22 / 1.91: the fusion mesh ends in one of a few minima). E_fit 11-12 alone, E_fit's scale
+# 2.5-3 mm on the thighs or upper arms, 2.5 mm everywhere, or a looser E_cpl gained out of model but lost in model;
+# the hands' E_cpl factor 3 gained a little (hands 1.84 -> 1.70 mm out of model) but takes the bare parts of
+# tests/test_ablations.py's synthetic bodies, coupled to their true shape, further from the scan.
+all_cloth_refine_weights: {fit: 20, outside: 20, detail: 0.15}
 all_cloth_solver: {fit_sigma_m: 0.002, fit_sigma_part_m: {head: 0.004, forearms: 0.01, hands: 0.006, feet: 0.006},
                    refine_cpl_template: true, detail_tight_m: 0.005}
 # E_detail in the refinement (toolkit.fit.detail): the body under cloth takes the cloth's shape at scales under
