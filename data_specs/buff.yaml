@@ -207,7 +207,14 @@ cleaning:
 # legs 4.99 -> 3.28, torso 6.72 -> 4.11); detailed out of model 2.25 -> 2.17 and 1.85 -> 1.83 mm, in model 1.61
 # -> 1.61 and 1.37 -> 1.33 (README, "E_detail per body part"). 0.4-0.6 about the same; 0.25 and 0.75 with the
 # refinement's 0.75 lost in model (1.65, 1.66 mm)
-fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean, registrations], detail: 0.5}
+# start_shapes [mean] since the fusion mesh has E_detail: from the registrations' betas it ends at a lower energy
+# (E_skin's) with the torso at loose cloth (an out-of-model subject's t-shirt: fusion torso 6.41 mm against 3.80
+# from the mean); from the mean alone, detailed out of model 2.24 -> 2.09 (`benchmark --quick`'s subject) and
+# 2.16 -> 2.15 mm (the protocol's), the soccer outfit and naked the same, in model 1.61 -> 1.62 and 1.33 -> 1.33
+# (README, "The fusion mesh from the mean shape"). The all-cloth ablation keeps both (from the mean alone out of
+# model 2.92 -> 3.00 and 2.75 -> 2.88 mm).
+fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean], all_cloth_start_shapes: [mean, registrations],
+         detail: 0.5}
 segmentation:
   fit_points: 20000
   max_modes: 8

@@ -113,5 +113,8 @@ def test_fusion_start_shapes_follow_the_spec():
     betas = [np.array([1.0, 2.0]), np.array([3.0, 0.0])]
     starts = fusion_start_shapes({"start_shapes": ["mean", "registrations"]}, betas)
     assert np.array_equal(starts[0], [0.0, 0.0]) and np.array_equal(starts[1], [2.0, 1.0])
-    assert load_spec("synthetic_buff")["fusion"]["start_shapes"] == ["mean", "registrations"]
-    assert load_spec("synthetic_inria")["fusion"]["start_shapes"] == ["registrations"]
+    assert fusion_start_shapes({"start_shapes": ["mean"], "all_cloth_start_shapes": ["registrations"]}, betas,
+                               all_cloth=True)[0].tolist() == [2.0, 1.0]
+    buff, inria = load_spec("synthetic_buff")["fusion"], load_spec("synthetic_inria")["fusion"]
+    assert buff["start_shapes"] == ["mean"] and buff["all_cloth_start_shapes"] == ["mean", "registrations"]
+    assert inria["start_shapes"] == inria["all_cloth_start_shapes"] == ["registrations"]
