@@ -163,8 +163,11 @@ solver:
     candidates: 3
     # a cold start ending above this energy (without the reverse term) is fitted once more from its own
     # trunk with the limbs searched again and from its limb pass (each limb searched on the others, on
-    # the fit and its runner-up trunks), the lower energy kept (README, "cold starts in any pose")
-    second_look_energy: 0.9
+    # the fit and its runner-up trunks), the lower energy kept (README, "cold starts in any pose").
+    # 0.9 -> 0.8: clothed random 9 (first fit 0.845, left hand and right hip off) and squat 2 (second look
+    # ending at 0.855, then the limb pass 0.505) now take the looks they need: whole clothed library 97.1 ->
+    # 98.0%, 2.91 -> 2.90 mm, naked unchanged (README, "The second look's threshold")
+    second_look_energy: 0.8
     # a limb-pass fit is kept only when its energy is 5% lower: a runner-up trunk's fit can end at about
     # the same energy in a wrong pose (a naked random pose: 2.80 against 2.83, 16 mm against 4.5)
     second_look_margin: 0.05

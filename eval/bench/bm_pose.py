@@ -47,10 +47,12 @@ def ensure_library(root: Path, frames: int, resolution: int) -> Path:
 
 
 def cold_fit(root: str, subject: str, sequence: str, frame: int, model_name: str | None, spec_name: str) -> dict:
-    """Fit one frame from a cold start: its error (mm), wall and CPU seconds, init seconds."""
+    """Fit one frame from a cold start: its error (mm), energy (without the reverse term:
+    toolkit.fit.objective.comparable_fit_energy), wall and CPU seconds, init seconds."""
     from eval.bench.bm_fit import point_distances
     from toolkit.body.model import load_model
     from toolkit.datasets import Dataset
+    from toolkit.fit.objective import comparable_fit_energy
     from toolkit.fit.stages import register_frame
     from toolkit.specs import load_spec
 
@@ -69,7 +71,7 @@ def cold_fit(root: str, subject: str, sequence: str, frame: int, model_name: str
     gt_V, _ = seq.gt_body(frame)
     err = 1e3 * float(point_distances(gt_V, fit.vertices, model.f).mean())
     return {"subject": subject, "garment": seq.garment, "family": seq.action, "frame": frame, "error_mm": err,
-            "wall_s": wall, "cpu_s": cpu, "init_s": fit.timings.get("init", float("nan")),
+            "energy": comparable_fit_energy(fit), "wall_s": wall, "cpu_s": cpu, "init_s": fit.timings.get("init", float("nan")),
             "points": scan.n_points}
 
 
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for r in pool.map(cold_fit, *zip(*jobs)):
             rows.append(r)
-            print(f"{r['garment']}_{r['family']} {r['frame']:06d}: {r['error_mm']:7.2f} mm  {r['wall_s']:5.2f} s "
+            print(f"{r['garment']}_{r['family']} {r['frame']:06d}: {r['error_mm']:7.2f} mm  E {r['energy']:.3f}  {r['wall_s']:5.2f} s "
                   f"({r['cpu_s']:5.2f} s CPU, init {r['init_s']:.2f} s)", flush=True)
     print(f"{len(rows)} cold starts in {time.perf_counter() - t0:.0f} s, {args.workers} workers, data {root}, "
           f"{np.mean([r['points'] for r in rows]):.0f} scan points on average")
