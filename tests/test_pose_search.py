@@ -237,10 +237,10 @@ def test_limb_pass_keeps_the_right_limbs_and_takes_the_runner_up_trunk(model, sp
     assert off.max() < 0.05, off
 
 
-def test_untwisted_trunks_face_one_way(model, spec):
-    """A spine twisting the chest 120 degrees round against the hips gives two more trunks: the hips
-    turned under the chest (the chest's world rotation kept) and the chest turned over the hips; a
-    twist of 30 degrees gives the trunk alone."""
+def test_second_look_trunks(model, spec):
+    """The second look's trunks: the fit's own and the same to have its spine searched again; a spine
+    twisting the chest 120 degrees round against the hips adds the hips turned under the chest (the chest's
+    world rotation kept, no twist left between them); a twist of 30 degrees adds nothing."""
     from scipy.spatial.transform import Rotation
 
     body = ps.part_body(model, np.zeros(model.n_betas), spec["solver"]["pose_search"])
@@ -253,15 +253,15 @@ def test_untwisted_trunks_face_one_way(model, spec):
 
     for j in spine:
         R[j] = Rotation.from_rotvec([0.0, np.deg2rad(10), 0.0]).as_matrix()
-    assert len(ps._untwisted(body, R)) == 1
+    same, again = ps._trunks(body, R)
+    assert np.allclose(same, R) and np.allclose(again, R) and again is not R
     for j in spine:
         R[j] = Rotation.from_rotvec([0.05, np.deg2rad(40), 0.0]).as_matrix()
-    same, hips, upper = ps._untwisted(body, R)
-    assert np.allclose(same, R)
+    same, again, hips = ps._trunks(body, R)
+    assert np.allclose(same, R) and np.allclose(again, R)
     assert np.allclose(chest(hips), chest(R))
-    for trunk in (hips, upper):
-        rel = Rotation.from_matrix(trunk[0].T @ chest(trunk)).as_quat()
-        assert abs(2 * np.degrees(np.arctan2(rel[1], rel[3]))) < 1.0
+    rel = Rotation.from_matrix(hips[0].T @ chest(hips)).as_quat()
+    assert abs(2 * np.degrees(np.arctan2(rel[1], rel[3]))) < 1.0
 
 
 def test_second_look_keeps_the_lower_energy(model, spec):

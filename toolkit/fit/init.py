@@ -14,8 +14,9 @@
   contact, a palm on the hip, as unexplained).
 
 - `second_look`: an automatic cold start's fit that looks bad, its limbs searched again on its fitted
-  trunk (and, when the spine twists far, on that trunk untwisted), and each limb searched again on the
-  others on the fit and its best runner-up trunk: the starts of more fits, tried in turn
+  trunk (also with its spine searched again and, when the spine twists far, on its pelvis turned under
+  the chest), and each limb searched again on the others on the fit and its best runner-up trunk: the
+  starts of more fits, tried in turn
   (toolkit.fit.stages.register_frame keeps a lower energy).
 
 `registration_start` chooses among them for stage 1 and returns the objective a cold start aligns with

@@ -573,25 +573,26 @@ def _scorer(points: np.ndarray, model: BodyModel, beta: np.ndarray, s: dict, nor
     return _Scorer(part_body(model, beta, s), grid, q, s)
 
 
-def _untwisted(body: PartBody, R: np.ndarray) -> list[np.ndarray]:
-    """Local rotations R (J, 3, 3) and, when the spine twists the upper trunk more than TWIST_DEG about
-    the pelvis' vertical against the pelvis, the same trunk untwisted both ways: the pelvis turned to
-    face as the upper trunk does and the upper trunk turned to face as the pelvis does (spine1 takes the
-    twist off; the limbs as in R). The fit of a random pose can catch the hips facing backwards under a
-    chest facing right (pelvis 140 degrees off, spine1 60) or the chest twisted 120 degrees round on
-    right hips, neither of which a spine takes; the pose library's random poses twist by at most 40."""
+def _trunks(body: PartBody, R: np.ndarray) -> list[np.ndarray]:
+    """The trunks a second look searches the limbs on, local rotations (T, J, 3, 3): R itself, then R with
+    the spine to be searched again (the fit of a clothed hands-behind-back pose bent spine2 22 mm off on a
+    right pelvis: searched again 3.77 mm) and, when the spine twists the upper trunk more than TWIST_DEG
+    about the pelvis' vertical against the pelvis, the pelvis turned to face as the upper trunk does (spine1
+    takes the twist off; its spine is searched again too, which also covers the upper trunk turned to face
+    as the pelvis does). The fit of a random pose can
+    catch the hips facing backwards under a chest facing right (pelvis 140 degrees off, spine1 60) or the
+    chest twisted 120 degrees round on right hips, neither of which a spine takes; the pose library's random
+    poses twist by at most 40."""
     spine = [body.names.index(n) for n in SPINE if n in body.names]
     chain = np.linalg.multi_dot([R[j] for j in spine]) if len(spine) > 1 else R[spine[0]]
     q = Rotation.from_matrix(chain).as_quat()  # (x, y, z, w): the twist about y is the (y, w) part
     twist = 2 * np.arctan2(q[1], q[3])
     if abs(np.angle(np.exp(1j * twist))) < np.deg2rad(TWIST_DEG):
-        return [R]
+        return [R, R.copy()]
     turn = rotation_about([0.0, 1.0, 0.0], twist)[0]
-    upper = R.copy()
-    upper[spine[0]] = turn.T @ R[spine[0]]
-    pelvis = upper.copy()
-    pelvis[0] = R[0] @ turn
-    return [R, pelvis, upper]
+    pelvis = R.copy()
+    pelvis[0], pelvis[spine[0]] = R[0] @ turn, turn.T @ R[spine[0]]
+    return [R, R.copy(), pelvis]
 
 
 def _limb_pass(sc: _Scorer, R: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, float]:
@@ -615,8 +616,8 @@ def search_limbs(points: np.ndarray, model: BodyModel, state: BodyState, s: dict
     changed nothing or a state before it is the same.
 
     From scratch: root, spine, translation and shape beta held; the limbs on the root first, then the
-    others, then one refinement pass; and, when its spine twists far, the same on its trunk untwisted both
-    ways (`_untwisted`; there the spine bend is searched again, neck and head start straight); the
+    others, then one refinement pass; the same with the spine bend searched again first (neck and head
+    start straight), and, when its spine twists far, on its pelvis turned under the chest (`_trunks`); the
     lowest-energy one. The root stage's trunk is coarse (pelvis tilt and spine bend 15-40 degrees off on
     the pose library's failures), and a limb searched on a wrong trunk takes a wrong basin; on the fitted
     trunk the search finds it. But with every limb reset a limb can take another's points (a clothed
@@ -631,7 +632,7 @@ def search_limbs(points: np.ndarray, model: BodyModel, state: BodyState, s: dict
     on_root = [(k, side, limb) for k, side, limb in body.limbs if limb.parent == 0]
     others_limbs = [(k, side, limb) for k, side, limb in body.limbs if limb.parent != 0]
     found = []
-    for k, R in enumerate(_untwisted(body, Rotation.from_rotvec(state.pose).as_matrix())):
+    for k, R in enumerate(_trunks(body, Rotation.from_rotvec(state.pose).as_matrix())):
         R[_limb_parts(body) | (_spine_parts(body) & (k > 0))] = np.eye(3)
         R = _search_parts(sc, R, state.trans, on_root, k > 0)
         R = _search_parts(sc, R, state.trans, others_limbs, False)
