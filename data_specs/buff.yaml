@@ -210,14 +210,15 @@ cleaning:
 # legs 4.99 -> 3.28, torso 6.72 -> 4.11); detailed out of model 2.25 -> 2.17 and 1.85 -> 1.83 mm, in model 1.61
 # -> 1.61 and 1.37 -> 1.33 (README, "E_detail per body part"). 0.4-0.6 about the same; 0.25 and 0.75 with the
 # refinement's 0.75 lost in model (1.65, 1.66 mm)
-# start_shapes [mean] since the fusion mesh has E_detail: from the registrations' betas it ends at a lower energy
-# (E_skin's) with the torso at loose cloth (an out-of-model subject's t-shirt: fusion torso 6.41 mm against 3.80
-# from the mean); from the mean alone, detailed out of model 2.24 -> 2.09 (`benchmark --quick`'s subject) and
-# 2.16 -> 2.15 mm (the protocol's), the soccer outfit and naked the same, in model 1.61 -> 1.62 and 1.33 -> 1.33
-# (README, "The fusion mesh from the mean shape"). The all-cloth ablation keeps both (from the mean alone out of
-# model 2.92 -> 3.00 and 2.75 -> 2.88 mm).
-fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean], all_cloth_start_shapes: [mean, registrations],
-         detail: 0.5}
+# start_margin: the fit from the mean shape is kept unless the registrations' start ends more than 10% lower.
+# Since the fusion mesh has E_detail the registrations' start ends 1-5% lower with the torso at loose cloth (an
+# out-of-model subject's t-shirt: fusion torso 6.41 mm against 3.80 from the mean; the lowest energy: margin 0):
+# detailed out of model 2.24 -> 2.09 (`benchmark --quick`'s subject) and 2.16 -> 2.15 mm (the protocol's), the
+# soccer outfit and naked the same, in model 1.61 -> 1.62 and 1.33 -> 1.33 (README, "The fusion mesh from the
+# mean shape"); when the mean start fails (tests/test_pipeline.py's coarse test model: energy 15.8 against 0.80,
+# fusion 28 mm against 5) the registrations' is kept. The all-cloth ablation keeps the lowest energy (from the
+# mean alone out of model 2.92 -> 3.00 and 2.75 -> 2.88 mm).
+fusion: {sample_period_s: 0.3333333333333333, start_shapes: [mean, registrations], start_margin: 0.1, detail: 0.5}
 segmentation:
   fit_points: 20000
   max_modes: 8

@@ -46,7 +46,7 @@ initialisation: {landmarks: true, smooth_s: 0.025}
 # body (every frame of a 20 fps selection instead of one every 1/3 s; synthetic wide, 0.5 s, every third
 # frame: 10 frames instead of 2, detailed landmark error 12.4 -> 11.6 mm)
 # E_detail in the fusion mesh left out as in the refinement (BUFF's fusion.detail)
-fusion: {sample_period_s: 0.05, start_shapes: [registrations], all_cloth_start_shapes: [registrations], detail: 0}
+fusion: {sample_period_s: 0.05, start_shapes: [registrations], detail: 0}
 eval:
   metric: landmark_to_body
   bidirectional: false

@@ -199,7 +199,7 @@ keys:
       sample_period_s: {type: number, min: 0, required: true, doc: one frame every this many seconds goes into the fusion scan}
       detail: {type: number, min: 0, default: 0, doc: "E_detail's weight (toolkit.fit.detail) in the method's fusion mesh (the all-cloth ablation's is all_cloth_weights.detail); 0 = none"}
       start_shapes: {type: list, items: {type: str, enum: [mean, registrations]}, default: [registrations], doc: "the fusion mesh is fitted from each of these betas and the fit of lowest energy kept: mean, the model's mean shape; registrations, the mean of the registrations' betas (fitted to the clothed scans as if naked, so too fat by the clothing: E_fit's robust cost may then hold the body at loose cloth)"}
-      all_cloth_start_shapes: {type: list, items: {type: str, enum: [mean, registrations]}, default_from: start_shapes, doc: "start_shapes of the all-cloth ablation's fusion mesh"}
+      start_margin: {type: number, min: 0, max: 1, default: 0, doc: "the method's fusion mesh keeps the fit from the first of start_shapes unless another ends at an energy lower by more than this fraction of its (0: the lowest energy; the all-cloth ablation always keeps the lowest)"}
   segmentation:
     type: dict
     required: true

@@ -113,8 +113,25 @@ def test_fusion_start_shapes_follow_the_spec():
     betas = [np.array([1.0, 2.0]), np.array([3.0, 0.0])]
     starts = fusion_start_shapes({"start_shapes": ["mean", "registrations"]}, betas)
     assert np.array_equal(starts[0], [0.0, 0.0]) and np.array_equal(starts[1], [2.0, 1.0])
-    assert fusion_start_shapes({"start_shapes": ["mean"], "all_cloth_start_shapes": ["registrations"]}, betas,
-                               all_cloth=True)[0].tolist() == [2.0, 1.0]
-    buff, inria = load_spec("synthetic_buff")["fusion"], load_spec("synthetic_inria")["fusion"]
-    assert buff["start_shapes"] == ["mean"] and buff["all_cloth_start_shapes"] == ["mean", "registrations"]
-    assert inria["start_shapes"] == inria["all_cloth_start_shapes"] == ["registrations"]
+    assert load_spec("synthetic_buff")["fusion"]["start_shapes"] == ["mean", "registrations"]
+    assert load_spec("synthetic_inria")["fusion"]["start_shapes"] == ["registrations"]
+
+
+def test_fusion_mesh_keeps_the_first_start_within_the_margin(monkeypatch):
+    """The fusion mesh's fit from the first start shape is kept unless another ends lower by more than
+    fusion.start_margin of its energy; with margin 0 the lowest energy wins (the all-cloth ablation)."""
+    from types import SimpleNamespace
+
+    import toolkit.tasks as tasks
+    from toolkit.specs import load_spec
+
+    energy = {0.0: 1.0, 1.0: 0.95}  # start beta[0] -> the energy its fit ends at
+    monkeypatch.setattr(tasks, "fit_fusion_mesh", lambda *a, beta: SimpleNamespace(
+        beta=beta, energies={"total": energy[float(beta[0])]}))
+    starts = [np.zeros(2), np.ones(2)]
+    pick = lambda margin: float(tasks.fusion_mesh_from(None, None, None, {}, {}, starts, margin).beta[0])
+    assert pick(0.1) == 0.0 and pick(0.0) == 1.0
+    energy[1.0] = 0.5  # the first start failed
+    assert pick(0.1) == 1.0
+    assert load_spec("synthetic_buff")["fusion"]["start_margin"] == 0.1
+    assert load_spec("synthetic_inria")["fusion"]["start_margin"] == 0.1  # one start there: no effect

@@ -283,21 +283,21 @@ def _fusion_scan(seq, frames: list[int], layout: ResultsLayout, model, all_cloth
     return merge(parts, max_points), betas
 
 
-def fusion_start_shapes(fusion: dict, betas: list[np.ndarray], all_cloth: bool = False) -> list[np.ndarray]:
-    """The betas (B,) the fusion mesh is fitted from (the spec's `fusion.start_shapes`, in order; in the
-    all-cloth ablation `fusion.all_cloth_start_shapes`): `mean` the model's mean shape (zeros),
-    `registrations` the mean of the registrations' betas (B,) each, fitted to the clothed scans as if naked
-    and so carrying the clothing's thickness."""
+def fusion_start_shapes(fusion: dict, betas: list[np.ndarray]) -> list[np.ndarray]:
+    """The betas (B,) the fusion mesh is fitted from (the spec's `fusion.start_shapes`, in order): `mean` the
+    model's mean shape (zeros), `registrations` the mean of the registrations' betas (B,) each, fitted to
+    the clothed scans as if naked and so carrying the clothing's thickness."""
     mean = np.mean(betas, axis=0)
-    names = fusion["all_cloth_start_shapes" if all_cloth else "start_shapes"]
-    return [mean if name == "registrations" else np.zeros_like(mean) for name in names]
+    return [mean if name == "registrations" else np.zeros_like(mean) for name in fusion["start_shapes"]]
 
 
 def fusion_mesh_from(canon: Scan, model, labels: np.ndarray, weights: dict, settings: dict,
-                     starts: list[np.ndarray]) -> FrameFit:
-    """Stage 4 from each start beta (B,) of `starts`: the fusion mesh fit of lowest energy."""
+                     starts: list[np.ndarray], margin: float = 0.0) -> FrameFit:
+    """Stage 4 from each start beta (B,) of `starts`: the fit from the first start, unless another ends at an
+    energy lower than its by more than the fraction `margin` (then the fit of lowest energy)."""
     fits = [fit_fusion_mesh(canon, model, labels, weights, settings, beta=beta) for beta in starts]
-    return min(fits, key=lambda fit: fit.energies["total"])
+    best = min(fits, key=lambda fit: fit.energies["total"])
+    return fits[0] if best.energies["total"] >= (1.0 - margin) * fits[0].energies["total"] else best
 
 
 def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, model_name: str, all_cloth: bool,
@@ -318,7 +318,7 @@ def build_fusion(ref: SequenceRef, frames: list[int], layout: ResultsLayout, mod
     canon = Scan(points=fused.points, faces=None, normals=fused.normals, colors=fused.colors,
                  path=str(layout.fusion_scan))
     fu = fusion_mesh_from(canon, model, fused.labels, fusion_weights(spec, all_cloth), stage_settings(spec, all_cloth),
-                          fusion_start_shapes(spec["fusion"], betas, all_cloth))
+                          fusion_start_shapes(spec["fusion"], betas), 0.0 if all_cloth else spec["fusion"]["start_margin"])
     fu.save(layout.fusion_mesh, units=seq.units)
     return {"frames": frames, "points": int(fused.points.shape[0]), "fusion_scan_seconds": t_scan,
             "fusion_mesh_seconds": time.perf_counter() - t0, "energies": fu.energies}
